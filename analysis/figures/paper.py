@@ -52,10 +52,10 @@ def fig2_rest_states(sweeps: SweepData, runs: list[RigRun], mu: float = 0.5, l_o
         lx = np.array([t["rest_lx"] / _stitch(t["params"]) for t in der])
         ly = np.array([t["rest_ly"] / _stitch(t["params"]) for t in der])
         ax.plot(lx, ly, "rs", ms=7, label=f"DER rest states (μ={mu:g})")
-        # the rest state highest in ly and lowest in lx: an estimate of T_num that sharpens with more starts
-        i = int(np.argmax(ly - lx))
-        ax.annotate(f"highest of {len(der)} (≈ T_num)", (lx[i], ly[i]), textcoords="offset points",
-                    xytext=(6, 6), color="r", fontsize=8)
+    t_num = terminal_points(sweeps).get(mu)
+    if t_num is not None:
+        ax.plot([t_num["lx_over_l"]], [t_num["ly_over_l"]], "r*", ms=14, mec="k",
+                label=f"T_num(μ={mu:g}), DER (highest of {t_num['starts']} relaxations from above T)")
     sc = None
     for run in runs:
         l = 9.7e-3
@@ -97,7 +97,8 @@ def fig3_landscape(sweeps: SweepData) -> Figure:
         ax.plot(t["rest_lx"] / l, t["rest_ly"] / l, "rs")
     for t in sweeps.tasks("continuation"):
         l = _stitch(t["params"])
-        ax.plot(t["rest_lx"] / l, t["rest_ly"] / l, "r-", lw=2, label="μ decreasing from T_num")
+        ax.plot(t["rest_lx"] / l, t["rest_ly"] / l, "r-", lw=2,
+                label="μ decreasing from T_num: the terminal points T_num(μ)")
         ax.plot(t["rest_lx"][0] / l, t["rest_ly"][0] / l, "r*", ms=12,
                 label=f"rest state at μ={t['mu'][0]:g} where the continuation starts")
     ax.set_xlabel("ℓx / ℓ  (ℓ = stitch length)")
@@ -116,20 +117,58 @@ def _braid_states(sweeps: SweepData, mu: float | None = None) -> list[dict[str, 
             and (mu is None or abs(float(t["params"]["mu"]) - mu) < 1e-12)]
 
 
+def terminal_points(sweeps: SweepData) -> dict[float, dict[str, float]]:
+    """T_num(mu) from the terminal sweeps: per mu, the converged rest state highest in ly.
+
+    The terminal sweep relaxes cells from starts stretched along y beyond the model's T; no rest state lies
+    above T, so the highest rest state over the starts estimates T_num (it sharpens with more starts).
+    Returns ``{mu: {"lx_over_l", "ly_over_l", "tan_theta", "starts"}}``.
+    """
+    out: dict[float, dict[str, float]] = {}
+    for t in sweeps.tasks("terminal"):
+        if not bool(t.get("converged", False)):
+            continue
+        mu = float(t["params"]["mu"])
+        l = _stitch(t["params"])
+        best = out.get(mu)
+        n = (best["starts"] if best else 0) + 1
+        if best is None or t["rest_ly"] / l > best["ly_over_l"]:
+            best = {"lx_over_l": t["rest_lx"] / l, "ly_over_l": t["rest_ly"] / l,
+                    "tan_theta": float(t.get("braid_tan_theta", np.nan))}
+        out[mu] = {**best, "starts": n}
+    return dict(sorted(out.items()))
+
+
+def _paper_angles(t: dict[str, Any]) -> tuple[float, float]:
+    from sim.cell.braid import paper_angles
+
+    return paper_angles(*(float(t[f"braid_{k}"]) for k in ("phi_alpha", "phi_beta", "psi_alpha", "psi_beta")))
+
+
 def fig5a_tan_theta_psi(sweeps: SweepData, mu: float = 0.5) -> Figure:
-    """tan(theta) against psi/pi: DER (filled), Eq. 6 with the DER's phi (open), the line psi = pi."""
+    """tan(theta) against psi/pi: DER (filled), Eq. 6 with the DER's phi and mu (open squares) and with the
+    DER's mobilised friction ratio |f_t|/f_n in place of mu (open triangles), the line psi = pi.
+
+    phi and psi are in the paper's convention (phi > 0; :func:`sim.cell.braid.paper_angles`).
+    """
     fig, ax = plt.subplots(figsize=(6.0, 4.6))
     states = _braid_states(sweeps, mu)
     psi_line = np.linspace(0.5 * np.pi, 1.5 * np.pi, 200)
     ax.plot(psi_line / np.pi, tan_theta_psi(psi_line, mu, DEFAULT_PHI), "k-", lw=1,
             label=f"Eq. 6, φ = 3π/4, μ = {mu:g}")
     if states:
-        psi = np.array([float(np.mean(np.abs(t["braid_psi_alpha"]))) for t in states])
-        phi = np.array([float(np.mean(np.abs(t["braid_phi_alpha"]))) for t in states])
+        angles = np.array([_paper_angles(t) for t in states])
+        phi, psi = angles[:, 0], angles[:, 1]
         tt = np.array([float(t["braid_tan_theta"]) for t in states])
         ax.plot(psi / np.pi, tt, "ks", label="DER tan θ")
         ax.plot(psi / np.pi, [tan_theta_psi(p, mu, f) for p, f in zip(psi, phi, strict=True)], "ks", mfc="none",
-                label="Eq. 6 with φ from DER")
+                label="Eq. 6 with φ from DER, μ")
+        if all("braid_ratio_alpha" in t for t in states):
+            ratio = np.array([0.5 * (float(t["braid_ratio_alpha"]) + float(t["braid_ratio_beta"])) for t in states])
+            ok = np.isfinite(ratio) & (ratio > 0)
+            ax.plot(psi[ok] / np.pi, [tan_theta_psi(p, r, f) for p, r, f in zip(psi[ok], ratio[ok], phi[ok],
+                                                                                  strict=True)],
+                    "k^", mfc="none", label="Eq. 6 with φ and |f_t|/f_n from DER")
     ax.axvline(1.0, ls="--", color="gray", label="ψ = π (approximate maximum)")
     ax.set_xlabel("ψ / π")
     ax.set_ylabel("tan θ")
@@ -163,20 +202,28 @@ def fig5b_tan_theta_lx(sweeps: SweepData, mu: float = 0.5, l_over_d: float = 62.
 
 
 def fig5c_tan_theta_m_mu(sweeps: SweepData) -> Figure:
-    """tan(theta_M) against mu: the largest DER rest-state inclination per mu, and Eq. 7 with phi = 3 pi/4."""
+    """tan(theta_M) against mu: the DER's inclination at T_num(mu) (terminal sweep), and Eq. 7 with phi = 3 pi/4."""
     fig, ax = plt.subplots(figsize=(6.0, 4.6))
     mus = np.linspace(0.02, 0.8, 100)
     ax.plot(mus, [tan_theta_max(m) for m in mus], "k--", label="Eq. 7, φ = 3π/4")
-    by_mu: dict[float, float] = {}
-    for s in _braid_states(sweeps):
-        m = float(s["params"]["mu"])
-        by_mu[m] = max(by_mu.get(m, -np.inf), float(s["braid_tan_theta"]))
-    if by_mu:
-        ms = sorted(by_mu)
-        ax.plot(ms, [by_mu[m] for m in ms], "r-o", label="DER: largest tan θ of the rest states")
+    have = False
+    for t in sweeps.tasks("continuation"):
+        if "path_braid_tan_theta" not in t:
+            continue
+        ok = np.asarray(t["converged"], dtype=bool)
+        mus_c = np.asarray(t["mu"])[ok]
+        ax.plot(mus_c, np.asarray(t["path_braid_tan_theta"])[ok], "r-o",
+                label=f"DER: tan θ at T_num(μ), μ decreasing from T_num({float(t['params']['mu_from']):g})")
+        have = True
+    points = {m: p for m, p in terminal_points(sweeps).items() if np.isfinite(p["tan_theta"])}
+    if points:
+        ms = sorted(points)
+        ax.plot(ms, [points[m]["tan_theta"] for m in ms], "bs", mfc="none",
+                label="DER: tan θ at the highest rest state relaxed from above T")
+        have = True
     ax.set_xlabel("μ")
     ax.set_ylabel("tan θ_M")
-    note = "" if by_mu else "\n(no DER braid data in the sweeps)"
+    note = "" if have else "\n(no terminal or continuation sweep in the data)"
     ax.set_title(f"Fig. 5c: maximal braid inclination vs friction{note}", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()

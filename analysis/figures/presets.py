@@ -14,21 +14,23 @@ from sim.sweeps.engine import dask_client, run_sweep
 
 _COMMON = {"l_over_d": 62.5}
 
-# Starting sizes lie where the cell's initial curve exists or can be reached quasi-statically
-# (about lx 0.25-0.45 l, ly 0.15-0.24 l for l = 9.7 mm); see sim.cell.cell.JerseyCell.at_size.
+# Starting sizes lie where the cell's initial curve exists (about lx 0.25-0.45 l, ly 0.15-0.24 l for
+# l = 9.7 mm) or are reached from there quasi-statically, friction on (sim.cell.cell.JerseyCell.at_size).
+# The terminal and continuation starts are stretched along y beyond T (0.22 l, 0.33 l): relaxed by the
+# paper's protocol they come to rest at T_num(mu), where the continuation in mu then starts.
 QUICK = [
     ("landscape.h5", "landscape", {"lx": (3.2, 4.4), "ly": (1.5, 2.1), "n": (4, 3)}),
     ("relaxations.h5", "relaxations", {"mu": 0.5, "starts": "4.3,1.8;3.6,2.3", "lx": None, "ly": None,
                                        "n": (1, 1)}),
-    ("terminal.h5", "terminal", {"mu": "0.3", "starts": "3.6,2.3"}),
-    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.3, "steps": 2, "start": "4.3,1.8"}),
+    ("terminal.h5", "terminal", {"mu": "0.5", "starts": "2.134,3.201"}),
+    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.3, "steps": 2, "start": "2.134,3.201"}),
 ]
 
 FULL = [
     ("landscape.h5", "landscape", {"lx": (2.8, 4.6), "ly": (1.4, 2.4), "n": (12, 10)}),
     ("relaxations.h5", "relaxations", {"mu": 0.5, "starts": None, "lx": (3.4, 4.6), "ly": (1.8, 2.4), "n": (4, 4)}),
-    ("terminal.h5", "terminal", {"mu": "0.1,0.2,0.3,0.4,0.5,0.6", "starts": "3.6,2.3;3.4,2.4;4.6,2.2"}),
-    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.05, "steps": 9, "start": "3.6,2.3"}),
+    ("terminal.h5", "terminal", {"mu": "0.1,0.2,0.3,0.4,0.5,0.6", "starts": "2.134,3.201;1.94,3.395"}),
+    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.05, "steps": 9, "start": "2.134,3.201"}),
 ]
 
 PRESETS = {"quick": QUICK, "full": FULL}

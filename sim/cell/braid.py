@@ -18,6 +18,15 @@ and beta.
   circle: the largest distance from thread (1) to thread (2) along thread (1) between the two contact
   points.
 - ``f_c``: the resultant contact force on thread (1) in the braid [N].
+- ``ratio_xi``: the tangential-to-normal force ratio ``|f_t| / f_n`` at each point; Eq. 6 assumes the friction
+  fully mobilised (``ratio = mu``), which holds while the threads slide; a rest state reached after the
+  cell size turned back (an overshoot of the relaxation) has unloaded springs, ``ratio < mu``.
+
+Sign convention (checked by ``tests/sim/test_cell_paper.py``): with ``N = cos(phi) v + sin(phi) e_z'`` and
+``T`` as above, ``t_bar x v = -e_z'``, so the two points' sum is the paper's Eq. 5 with ``n_bar = v`` and
+``f_c . e_y = 0`` is exactly Eq. 6, ``tan(theta) = r cos(psi) / (cos(phi) + r sin(phi) sin(psi))``, for
+``(phi, psi) = (phi_alpha, psi_alpha)`` or, equally, ``(-phi_alpha, -psi_alpha)`` (Eq. 6 is even in the pair)
+with ``r`` the mobilised ratio.  :func:`paper_angles` returns the pair with ``phi > 0`` as in the paper.
 """
 
 from __future__ import annotations
@@ -44,6 +53,8 @@ class Braid:
     centreline_distance: float
     f_c: np.ndarray
     n_contacts: int
+    ratio_alpha: float = float("nan")
+    ratio_beta: float = float("nan")
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -106,7 +117,7 @@ def braid_of(cell) -> Braid:
     out = []
     for g in groups:
         if not g:
-            out.append((float("nan"), float("nan"), 0.0))
+            out.append((float("nan"), float("nan"), 0.0, float("nan")))
             continue
         fn = sum(it["N"] for it in g)
         N = _unit(sum(it["N"] * it["n"] for it in g))
@@ -117,10 +128,25 @@ def braid_of(cell) -> Braid:
             psi = float(np.arctan2(T @ np.cross(t_bar, N), T @ t_bar))
         else:
             psi = float("nan")
-        out.append((phi, psi, fn))
+        out.append((phi, psi, fn, float(np.linalg.norm(ft)) / fn if fn > 0 else float("nan")))
     f_c = sum(it["N"] * it["n"] + it["ft"] for it in left)
     return Braid(t_bar, tan_theta, out[0][0], out[1][0], out[0][1], out[1][1], out[0][2], out[1][2],
-                 _distance_at_o_prime(cell, groups, t_bar, p0, p1), np.asarray(f_c, dtype=float), len(left))
+                 _distance_at_o_prime(cell, groups, t_bar, p0, p1), np.asarray(f_c, dtype=float), len(left),
+                 out[0][3], out[1][3])
+
+
+def paper_angles(phi_alpha: float, phi_beta: float, psi_alpha: float, psi_beta: float) -> tuple[float, float]:
+    """The braid's ``(phi, psi)`` [rad] in the paper's convention: ``phi > 0``, ``psi`` in [0, 2 pi).
+
+    The two points' angles are averaged as ``phi = (phi_alpha - phi_beta) / 2`` (the paper's
+    ``phi_alpha = -phi_beta``) and likewise ``psi``; the pair is negated when ``phi < 0`` (Eq. 6 is even in
+    ``(phi, psi)``, so that changes nothing but the labels).
+    """
+    phi = 0.5 * (phi_alpha - phi_beta)
+    psi = float(np.angle(np.exp(1j * psi_alpha) + np.exp(-1j * psi_beta)))  # mean on the circle
+    if phi < 0:
+        phi, psi = -phi, -psi
+    return float(phi), float(np.mod(psi, 2 * np.pi))
 
 
 def _distance_at_o_prime(cell, groups, t_bar, p0, p1) -> float:

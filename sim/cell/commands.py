@@ -116,7 +116,8 @@ def _braid_block(cell) -> dict:
 
     b = braid_of(cell)
     return {"tan_theta": b.tan_theta, "phi_alpha": b.phi_alpha, "phi_beta": b.phi_beta, "psi_alpha": b.psi_alpha,
-            "psi_beta": b.psi_beta, "centreline_distance_over_d": b.centreline_distance / cell.diameter,
+            "psi_beta": b.psi_beta, "ratio_alpha": b.ratio_alpha, "ratio_beta": b.ratio_beta,
+            "centreline_distance_over_d": b.centreline_distance / cell.diameter,
             "fc_mN": [float(v) * 1e3 for v in b.f_c], "normal_alpha_mN": b.normal_alpha * 1e3,
             "normal_beta_mN": b.normal_beta * 1e3, "t_bar": [float(v) for v in b.t_bar]}
 

@@ -5,12 +5,19 @@ continuation in mu from a rest state.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sim.cell.cell import JerseyCell
 from sim.errors import SimConvergenceError, SimInputError
+
+# An overshooting step is undone only while the overshooting direction's own step is above this
+# fraction of the step cap (below it, the flip of f_i comes from the other direction's motion).
+MIN_STEP_FRACTION = 1e-3
+GAINS = ("common", "per-axis", "constant")
+FINISH_FACTOR = 10.0
 
 
 @dataclass
@@ -27,6 +34,8 @@ class RelaxationResult:
         Quasi-static increments and Newton iterations spent.
     max_overlap : float
         Largest thread overlap met along the way [m].
+    rejected_steps : int
+        Steps undone because they overshot (``adaptive``).
     seconds : float
     message : str
     """
@@ -41,10 +50,11 @@ class RelaxationResult:
     max_overlap: float = 0.0
     seconds: float = 0.0
     message: str = ""
+    rejected_steps: int = 0
 
 
 def relax(cell: JerseyCell, lam: float | None = None, f_threshold: float = 2e-4, max_steps: int = 400,
-          max_step: float | None = None) -> RelaxationResult:
+          max_step: float | None = None, gain: str = "common") -> RelaxationResult:
     """The paper's numerical relaxation: ``dl_i = -lambda f_i`` until ``|(fx, fy)| < f_threshold``.
 
     Parameters
@@ -52,20 +62,32 @@ def relax(cell: JerseyCell, lam: float | None = None, f_threshold: float = 2e-4,
     cell : JerseyCell
         Starting state (modified in place: it ends at the rest state).
     lam : float, optional
-        ``lambda`` [m/N] at the start; default ``0.01 l / (10 mN)``.  The cell is far stiffer along y
-        than along x, so one constant would either overshoot in y or crawl in x: each direction keeps its
-        own ``lambda_i`` (``dl_i = -lambda_i f_i``), halved when ``f_i`` changes sign (an overshoot) and
-        grown by half when it keeps its sign.
+        ``lambda`` [m/N] at the start; default ``0.1 l / N`` (0.97 mm/N at the paper's stitch).
     f_threshold : float
         Stop when ``f`` is below this [N] (default 0.2 mN).
     max_steps : int
-        Relaxation steps allowed.
+        Relaxation steps allowed (rejected steps count).
     max_step : float, optional
         Largest change of lx or ly in one step [m] (default ``0.01 l``): a step is scaled down to it.
+    gain : {"common", "per-axis", "constant"}
+        How ``lambda`` is chosen.  ``"constant"``: the paper's protocol to the letter, one ``lambda`` for
+        both directions, so the sizes move along ``-f``.  ``"common"`` (default): the same direction, with
+        ``lambda`` grown by half after every step at which neither ``f_i`` changed sign; a step after which
+        one did overshot the rest state: it is undone (the saved state, friction springs included, is
+        restored) and retried with ``lambda`` halved.  That is the paper's protocol with the largest
+        ``lambda`` that does not overshoot: the sizes never turn back, so the friction stays mobilised all
+        the way to rest (turning back unloads the springs and stops the cell short, inside the friction
+        cone).  ``"per-axis"``: each direction its own ``lambda_i``, grown and halved alike; faster when the
+        cell is much softer along x than along y, but its path is not along ``-f``, so it reaches other
+        rest states (lower on the curve) than the paper's protocol.  ``"common"`` switches to per-axis gains
+        for the last approach, once ``f < 10 f_threshold``.
     """
     if not (f_threshold > 0):
         raise SimInputError(f"relax f_threshold={f_threshold!r} N: must be > 0")
-    lam = 0.01 * cell.stitch_length / 0.01 if lam is None else float(lam)
+    if gain not in GAINS:
+        raise SimInputError(f"relax gain={gain!r}: allowed {', '.join(GAINS)}")
+    adaptive = gain != "constant"
+    lam = 0.1 * cell.stitch_length if lam is None else float(lam)
     if not (lam > 0):
         raise SimInputError(f"relax lambda={lam!r} m/N: must be > 0")
     cap = 0.01 * cell.stitch_length if max_step is None else float(max_step)
@@ -75,11 +97,13 @@ def relax(cell: JerseyCell, lam: float | None = None, f_threshold: float = 2e-4,
     lams = np.array([lam, lam])
     fx, fy = cell.forces()
     overlap = cell.max_overlap()
+    record = True
     for _ in range(max_steps + 1):
-        res.lx.append(cell.lx)
-        res.ly.append(cell.ly)
-        res.fx.append(fx)
-        res.fy.append(fy)
+        if record:
+            res.lx.append(cell.lx)
+            res.ly.append(cell.ly)
+            res.fx.append(fx)
+            res.fy.append(fy)
         if np.hypot(fx, fy) < f_threshold:
             res.converged = True
             break
@@ -88,14 +112,38 @@ def relax(cell: JerseyCell, lam: float | None = None, f_threshold: float = 2e-4,
         big = np.abs(d).max()
         if big > cap:
             d *= cap / big
+        saved = cell.save_state() if adaptive else None
         try:
             cell.set_size(cell.lx + d[0], cell.ly + d[1])
         except SimConvergenceError as exc:
+            if saved is not None:
+                cell.load_state(saved)
             res.message = f"relaxation stopped: {exc}"
             break
         fx, fy = cell.forces()
-        flipped = np.sign([fx, fy]) != np.sign(f_vec)
-        lams = np.where(flipped, 0.5 * lams, np.minimum(1.5 * lams, 64.0 * lam))
+        record = True
+        if adaptive:
+            flipped = (np.sign([fx, fy]) != np.sign(f_vec)) & (np.abs([fx, fy]) > 0.5 * f_threshold)
+            # Only the direction carrying the larger force overshoots the rest state: a flip of the smaller
+            # f_i is that direction settling while the other still moves (the stiff y force dithers about
+            # zero while x creeps), and undoing it would stall the larger one.  A flip that the
+            # direction's own (tiny) motion cannot have caused comes from the other direction's motion.
+            # Within FINISH_FACTOR of the threshold the common gain hands over to per-axis gains: what is left
+            # to move is tiny (the path hardly changes), and one lambda would crawl along the soft x.
+            per_axis = gain == "per-axis" or np.hypot(*f_vec) < FINISH_FACTOR * f_threshold
+            dominant = np.ones(2, bool) if per_axis else np.abs(f_vec) >= np.abs(f_vec).max()
+            overshoot = flipped & dominant & (np.abs(d) > MIN_STEP_FRACTION * cap)
+            if overshoot.any():
+                counters = cell.increments, cell.newton_iterations
+                cell.load_state(saved)
+                cell.increments, cell.newton_iterations = counters  # the undone work still counts
+                fx, fy = f_vec
+                lams = np.where(overshoot, 0.5 * lams, lams) if per_axis else 0.5 * lams
+                res.rejected_steps += 1
+                record = False
+                continue
+            grow = ~flipped if per_axis else np.full(2, not flipped.any())
+            lams = np.where(grow, np.minimum(1.5 * lams, 64.0 * lam), lams)
         overlap = max(overlap, cell.max_overlap())
     else:
         res.message = f"f still {np.hypot(fx, fy) * 1e3:.3f} mN after {max_steps} steps"
@@ -114,10 +162,14 @@ def energy_point(lx: float, ly: float, **cell_kwargs) -> JerseyCell:
     return JerseyCell.at_size(lx, ly, **cell_kwargs)
 
 
-def continuation(cell: JerseyCell, mu_from: float, mu_to: float, n_steps: int = 10, **relax_kwargs
+def continuation(cell: JerseyCell, mu_from: float, mu_to: float, n_steps: int = 10,
+                 on_rest: Callable[[float, RelaxationResult], None] | None = None, **relax_kwargs
                  ) -> list[tuple[float, RelaxationResult]]:
     """Decrease mu gradually from a rest state, relaxing at each value (the paper's path from T_num).
 
+    From T_num(mu_from) the path runs through the terminal points T_num(mu) of the smaller mu (the paper's
+    Fig. 3, red line): at each mu the braid slides until it is back on the friction cone.
+    ``on_rest(mu, result)`` is called at each rest state (to measure it before the next mu).
     Returns the list of ``(mu, RelaxationResult)``; the cell ends at the last rest state.
     """
     if not (mu_from >= 0 and mu_to >= 0):
@@ -128,4 +180,6 @@ def continuation(cell: JerseyCell, mu_from: float, mu_to: float, n_steps: int = 
     for mu in np.linspace(mu_from, mu_to, n_steps + 1):
         cell.mu = float(mu)
         out.append((float(mu), relax(cell, **relax_kwargs)))
+        if on_rest is not None:
+            on_rest(*out[-1])
     return out

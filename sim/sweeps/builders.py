@@ -88,7 +88,9 @@ def _relaxations(args: argparse.Namespace) -> SweepSpec:
     return SweepSpec("relaxations", inputs, tasks)
 
 
-DEFAULT_TERMINAL_STARTS = "3.6,2.3;4.6,2.2"  # stretched along y: the rest states nearest T
+# Stretched along y beyond the model's T(mu) for mu up to 0.6 (T(0.6) = 0.226 l, 0.328 l): relaxed with the
+# paper's protocol, they come to rest at T_num(mu), the highest rest state (0.22 l, 0.33 l and 0.20 l, 0.35 l).
+DEFAULT_TERMINAL_STARTS = "2.134,3.201;1.94,3.395"
 
 
 def _terminal(args: argparse.Namespace) -> SweepSpec:

@@ -93,11 +93,24 @@ def continuation(params: dict[str, Any]) -> dict[str, Any]:
 
     cell = JerseyCell.at_size(float(params["lx"]), float(params["ly"]), mu=float(params["mu_from"]),
                       **_cell_kwargs(params))
+    from sim.cell.braid import braid_of
+
     first = relax(cell)
-    path = mu_continuation(cell, float(params["mu_from"]), float(params["mu_to"]), int(params["steps"]))
+    start = {f"start_{k}": v for k, v in _relaxation_record(cell, first).items() if not k.startswith("braid")}
+    braids: dict[str, list[float]] = {}
+
+    def measure(mu: float, res: Any) -> None:
+        # the braid of each rest state along the path: T_num(mu) and tan(theta_M)(mu) (Fig. 5c)
+        for k, v in vars(braid_of(cell)).items():
+            if np.ndim(v) == 0:
+                braids.setdefault(f"path_braid_{k}", []).append(float(v))
+
+    path = mu_continuation(cell, float(params["mu_from"]), float(params["mu_to"]), int(params["steps"]),
+                           on_rest=measure)
     return {
-        **{f"start_{k}": v for k, v in _relaxation_record(cell, first).items() if not k.startswith("braid")},
+        **start,
         "mu": np.asarray([mu for mu, _ in path]),
         "rest_lx": np.asarray([r.lx[-1] for _, r in path]), "rest_ly": np.asarray([r.ly[-1] for _, r in path]),
         "converged": np.asarray([r.converged for _, r in path]),
+        **{k: np.asarray(v) for k, v in braids.items()},
     }

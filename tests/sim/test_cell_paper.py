@@ -1,7 +1,8 @@
 """The paper's statements about rest states, as tests on the cell at mu = 0.5 (l/d = 62.5).
 
 One relaxation (from a cell compressed along the courses and stretched along the wales,
-lx = 0.36 l, ly = 0.19 l) gives the rest state on which the braid statements are checked.
+lx = 0.36 l, ly = 0.19 l) gives the rest state on which the braid statements are checked; one from a cell
+stretched along y beyond the model's terminal point gives T_num(0.5).
 """
 
 from __future__ import annotations
@@ -33,10 +34,18 @@ def test_relaxation_reaches_a_rest_state_held_by_friction(rest):
     assert res.lx[0] != pytest.approx(cell.lx, rel=1e-3)  # it did move
     assert res.max_overlap < 0.01 * cell.diameter
     assert braid.n_contacts >= 2
-    # The rest state is held: one more increment at the same size changes nothing.
-    x = cell.x.copy()
-    cell.step_to(cell.lx, cell.ly)
-    np.testing.assert_allclose(cell.x, x, atol=1e-12)
+    # The rest state is held: increments at the same size do not creep.  The contacts rest on the Coulomb
+    # cone, whose radius mu N lags one increment, so the first increments settle N (geometrically, measured
+    # 1e-7, 8e-9, 1e-10 m) onto a fixed point where nothing changes any more.
+    pos = np.concatenate([cell.system.node_dofs(0, i) for i in range(cell.rod.n_nodes)])
+    start, moves = cell.x.copy(), []
+    for _ in range(6):
+        x = cell.x.copy()
+        cell.step_to(cell.lx, cell.ly)
+        moves.append(float(np.abs(cell.x[pos] - x[pos]).max()))
+    assert float(np.abs(cell.x[pos] - start[pos]).max()) < 2e-3 * cell.diameter
+    assert moves[-1] < 1e-12
+    assert all(b <= a or b < 1e-12 for a, b in zip(moves, moves[1:], strict=False))
 
 
 def test_contact_force_is_horizontal_and_balances_the_yarn(rest):
@@ -54,8 +63,9 @@ def test_equal_normal_forces_and_opposite_contact_angles_near_3pi_over_4(rest):
     assert abs(b.phi_alpha) == pytest.approx(3 * np.pi / 4, abs=0.08 * np.pi)
 
 
-@pytest.mark.xfail(reason="the model's centre-line distance at O' (largest between alpha and beta) is 1.08 d at "
-                          "the rest state from (0.36 l, 0.19 l); the paper's DER gives 1.03 d", strict=False)
+@pytest.mark.xfail(reason="the centre-line distance at O' (largest between alpha and beta) is 1.17 d at the rest "
+                          "state from (0.36 l, 0.19 l) and 1.04-1.14 d at the terminal points T_num(0.2-0.5) "
+                          "with 64 edges per stitch; the paper's DER gives 1.03 d", strict=False)
 def test_centreline_distance_at_o_prime_near_1_03_d(rest):
     cell, _, b = rest
     assert b.centreline_distance / cell.diameter == pytest.approx(1.03, abs=0.03)
@@ -98,22 +108,71 @@ def test_braid_inclination_and_contact_force_match_the_elastica(rest, second_res
         assert np.linalg.norm(b.f_c) / (ei / L**2) == pytest.approx(curve.f_c[i], rel=0.1)
 
 
-def test_decreasing_mu_moves_the_rest_state_down_the_valley(rest, tmp_path):
-    """The paper's continuation (Fig. 3, red line): as mu decreases the rest state goes down the milder slope,
-    towards larger lx and smaller ly (the frictionless end of the curve), staying on the curve."""
+@pytest.fixture(scope="module")
+def terminal_rest():
+    """T_num(0.5): the rest state relaxed by the paper's protocol from a cell stretched along y beyond the
+    model's T (0.22 l, 0.33 l; the model's T(0.5) is at 0.2553 l, 0.3118 l)."""
+    cell = JerseyCell.at_size(0.22 * L, 0.33 * L, mu=0.5)
+    res = relax(cell)
+    assert res.converged, res.message
+    return cell
+
+
+def test_friction_is_mobilised_at_rest_states_reached_by_the_protocol(rest, terminal_rest):
+    """Eq. 6 assumes f_t = mu f_n at both contact points; the protocol never turns the cell size back, so the
+    springs stay on the Coulomb cone down to rest."""
+    for cell in (rest[0], terminal_rest):
+        b = braid_of(cell)
+        for ratio in (b.ratio_alpha, b.ratio_beta):
+            assert ratio <= 0.5 * (1 + 1e-6)  # never outside the cone
+            assert ratio > 0.9 * 0.5
+
+
+def test_terminal_point_of_the_der_is_the_models_t(rest, second_rest, terminal_rest):
+    """T_num(0.5) lies at the model's T(0.5) (paper Fig. 2), and no rest state lies above or left of it."""
     from analysis.elastica import curve_and_terminal
 
-    cell0 = rest[0]
-    cell0.save(tmp_path / "rest.npz")
-    cell = JerseyCell.load(tmp_path / "rest.npz")
+    t = curve_and_terminal(0.5)[2]
+    tx, ty = terminal_rest.lx / L, terminal_rest.ly / L
+    # measured: (0.2463, 0.3079) against (0.2553, 0.3118), 0.010 l apart; the curve spans ~0.45 l
+    assert np.hypot(tx - t.lx_over_l, ty - t.ly_over_l) < 0.02
+    for cell in (rest[0], second_rest):
+        assert cell.ly / L < ty and cell.lx / L > tx
+
+
+def test_terminal_inclination_is_bounded_by_the_friction_cone(terminal_rest):
+    """tan(theta) at T_num is below the exact maximum of Eq. 6 with the DER's phi, and near Eq. 7 (paper
+    Fig. 5c: Eq. 7 takes psi = pi and phi = 3 pi / 4, an approximation; the DER's phi is 0.68-0.72 pi)."""
+    from analysis.elastica.friction_cone import tan_theta_max
+    from sim.cell.braid import paper_angles
+
+    b = braid_of(terminal_rest)
+    phi, psi = paper_angles(b.phi_alpha, b.phi_beta, b.psi_alpha, b.psi_beta)
+    mu = 0.5
+    exact_max = mu / (abs(np.cos(phi)) * np.sqrt(1 - (mu * np.tan(phi)) ** 2))
+    assert 0 < b.tan_theta < exact_max
+    assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.767 against 0.707
+    assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 1.03 pi)
+
+
+def test_decreasing_mu_moves_the_terminal_point_down_the_valley(terminal_rest, tmp_path):
+    """The paper's continuation (Fig. 3, red line) from T_num(0.5): as mu decreases the rest state goes down
+    the milder slope (larger lx, smaller ly), stays on the curve, and its inclination follows Eq. 7 (Fig. 5c)."""
+    from analysis.elastica import curve_and_terminal
+    from analysis.elastica.friction_cone import tan_theta_max
     from sim.cell.relaxation import continuation
 
-    path = continuation(cell, 0.5, 0.2, n_steps=3)
+    terminal_rest.save(tmp_path / "terminal.npz")
+    cell = JerseyCell.load(tmp_path / "terminal.npz")
+    tans = []
+    path = continuation(cell, 0.5, 0.3, n_steps=2, on_rest=lambda mu, res: tans.append(braid_of(cell).tan_theta))
     assert all(res.converged for _, res in path)
     lx = np.array([res.lx[-1] for _, res in path]) / L
     ly = np.array([res.ly[-1] for _, res in path]) / L
-    assert np.all(np.diff(lx) >= -1e-9) and np.all(np.diff(ly) <= 1e-9)
-    assert lx[-1] - lx[0] > 0.003 and ly[0] - ly[-1] > 0.003
+    assert np.all(np.diff(lx) > 0) and np.all(np.diff(ly) < 0)
     lx_c, ly_c, _ = curve_and_terminal(0.5)
     for px, py in zip(lx, ly, strict=True):
         assert np.hypot(np.asarray(lx_c) - px, np.asarray(ly_c) - py).min() < 0.02
+    # measured 0.767, 0.569, 0.378 against Eq. 7's 0.707, 0.566, 0.424
+    for (mu, _), tan in zip(path, tans, strict=True):
+        assert tan == pytest.approx(tan_theta_max(mu), rel=0.15)
