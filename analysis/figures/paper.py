@@ -202,24 +202,24 @@ def fig5b_tan_theta_lx(sweeps: SweepData, mu: float = 0.5, l_over_d: float = 62.
 
 
 def fig5c_tan_theta_m_mu(sweeps: SweepData) -> Figure:
-    """tan(theta_M) against mu: the DER's inclination at T_num(mu) (terminal sweep), and Eq. 7 with phi = 3 pi/4."""
+    """tan(theta_M) against mu: the DER's inclination at T_num(mu) (terminal sweep), along the continuation in mu
+    (which sticks while the braid is inside the smaller cone, then slips), and Eq. 7 with phi = 3 pi/4."""
     fig, ax = plt.subplots(figsize=(6.0, 4.6))
     mus = np.linspace(0.02, 0.8, 100)
     ax.plot(mus, [tan_theta_max(m) for m in mus], "k--", label="Eq. 7, φ = 3π/4")
     have = False
+    points = {m: p for m, p in terminal_points(sweeps).items() if np.isfinite(p["tan_theta"])}
+    if points:
+        ms = sorted(points)
+        ax.plot(ms, [points[m]["tan_theta"] for m in ms], "r-o",
+                label="DER: tan θ at T_num(μ), relaxed from above T")
+        have = True
     for t in sweeps.tasks("continuation"):
         if "path_braid_tan_theta" not in t:
             continue
         ok = np.asarray(t["converged"], dtype=bool)
-        mus_c = np.asarray(t["mu"])[ok]
-        ax.plot(mus_c, np.asarray(t["path_braid_tan_theta"])[ok], "r-o",
-                label=f"DER: tan θ at T_num(μ), μ decreasing from T_num({float(t['params']['mu_from']):g})")
-        have = True
-    points = {m: p for m, p in terminal_points(sweeps).items() if np.isfinite(p["tan_theta"])}
-    if points:
-        ms = sorted(points)
-        ax.plot(ms, [points[m]["tan_theta"] for m in ms], "bs", mfc="none",
-                label="DER: tan θ at the highest rest state relaxed from above T")
+        ax.plot(np.asarray(t["mu"])[ok], np.asarray(t["path_braid_tan_theta"])[ok], ".-", color="gray", lw=0.8,
+                label=f"DER: μ decreasing from T_num({float(t['params']['mu_from']):g}) (stick-slip)")
         have = True
     ax.set_xlabel("μ")
     ax.set_ylabel("tan θ_M")

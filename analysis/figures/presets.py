@@ -23,14 +23,14 @@ QUICK = [
     ("relaxations.h5", "relaxations", {"mu": 0.5, "starts": "4.3,1.8;3.6,2.3", "lx": None, "ly": None,
                                        "n": (1, 1)}),
     ("terminal.h5", "terminal", {"mu": "0.5", "starts": "2.134,3.201"}),
-    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.3, "steps": 2, "start": "2.134,3.201"}),
+    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.3, "steps": 4, "start": "2.134,3.201"}),
 ]
 
 FULL = [
     ("landscape.h5", "landscape", {"lx": (2.8, 4.6), "ly": (1.4, 2.4), "n": (12, 10)}),
     ("relaxations.h5", "relaxations", {"mu": 0.5, "starts": None, "lx": (3.4, 4.6), "ly": (1.8, 2.4), "n": (4, 4)}),
     ("terminal.h5", "terminal", {"mu": "0.1,0.2,0.3,0.4,0.5,0.6", "starts": "2.134,3.201;1.94,3.395"}),
-    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.05, "steps": 9, "start": "2.134,3.201"}),
+    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.05, "steps": 18, "start": "2.134,3.201"}),
 ]
 
 PRESETS = {"quick": QUICK, "full": FULL}

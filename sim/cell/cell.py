@@ -37,6 +37,7 @@ STITCH_LENGTH = 9.7e-3
 DIAMETER = 0.155e-3
 YOUNGS_MODULUS = 1.05e9
 MU = 0.5
+TANGENTIAL_STIFFNESS_TIMES_D = 4.0  # N: the friction springs' stiffness is this over d
 
 
 class ProximalTerm:
@@ -109,11 +110,15 @@ class JerseyCell:
     n_edges : int
         Edges per stitch (a multiple of 4; 16 per quarter stitch by default).
     contact_force : float
-        Reference normal force [N] at which the overlap is ``overlap_fraction * d``.
+        Reference normal force [N] at which the overlap is ``overlap_fraction * d``.  The default, 1 % of
+        ``d`` at 0.5 N, keeps the overlap under 1 % of ``d`` up to the contact forces of a cell stretched by
+        20 % (0.42 N; the boundary forces are then 0.36 N per row and 1.3 N per column); at rest (contact
+        forces ~16 mN) it is 0.2 % of ``d``.
     overlap_fraction : float
         Target overlap at ``contact_force``, as a fraction of ``d``.
     tangential_stiffness : float, optional
-        Friction spring stiffness [N/m]; default ``contact_force / (overlap_fraction d)``.
+        Friction spring stiffness [N/m]; default ``4 N / d`` (25.8 kN/m at the paper's thread): a spring
+        reaches the cone of a rest-state contact (``mu N`` ~ 8 mN) at an elongation of 0.2 % of ``d``.
     relax : bool
         Bring the initial curve to equilibrium at ``(lx, ly)`` without friction, then anchor the friction
         springs there (the starting state of every protocol).
@@ -126,7 +131,7 @@ class JerseyCell:
 
     def __init__(self, lx: float, ly: float, stitch_length: float = STITCH_LENGTH, diameter: float = DIAMETER,
                  youngs_modulus: float = YOUNGS_MODULUS, mu: float = MU, n_edges: int = 64,
-                 contact_force: float = 0.02, overlap_fraction: float = 0.005,
+                 contact_force: float = 0.5, overlap_fraction: float = 0.01,
                  tangential_stiffness: float | None = None, relax: bool = True) -> None:
         for name, value in (("lx", lx), ("ly", ly), ("stitch_length", stitch_length), ("diameter", diameter)):
             if not (np.isfinite(value) and value > 0):
@@ -156,8 +161,9 @@ class JerseyCell:
                          segment_counts={0: n})
         self.geometry = ContactGeometry(seg, lattice=self._lattice(), cutoff=0.5 * self.diameter)
         self.law = CubicPenalty.for_overlap(contact_force, overlap_fraction * self.diameter)
-        kt = contact_force / (overlap_fraction * self.diameter) if tangential_stiffness is None \
+        kt = TANGENTIAL_STIFFNESS_TIMES_D / self.diameter if tangential_stiffness is None \
             else float(tangential_stiffness)
+        self.contact_parameters = (float(contact_force), float(overlap_fraction), float(kt))
         self.normal = NormalContact(self.geometry, self.law, self.system.ndof)
         self.friction = CoulombFriction(self.geometry, self.law, mu, kt, self.system.ndof)
         self.seam = SeamStretchCorrection(self.system, 0, n)
@@ -437,7 +443,7 @@ class JerseyCell:
         """Write the state to an ``.npz`` file, with the cell parameters."""
         params = np.array([self.stitch_length, self.diameter, self.material.youngs_modulus, self.n_edges,
                            *self.build_size])
-        np.savez(path, params=params, **self.save_state())
+        np.savez(path, params=params, contact=np.array(self.contact_parameters), **self.save_state())
 
     @classmethod
     def load(cls, path) -> JerseyCell:
@@ -449,7 +455,11 @@ class JerseyCell:
         if "params" not in data or "x" not in data:
             raise SimInputError(f"cell state file {path!s}: not a saved Jersey cell (no 'params'/'x')")
         l, d, e, n, lx0, ly0 = data["params"]
+        contact = {}
+        if "contact" in data:  # files written before the contact parameters were saved use the defaults
+            cf, of, kt = (float(v) for v in data["contact"])
+            contact = {"contact_force": cf, "overlap_fraction": of, "tangential_stiffness": kt}
         cell = cls(float(lx0), float(ly0), stitch_length=float(l), diameter=float(d),
-                   youngs_modulus=float(e), mu=float(data["mu"]), n_edges=int(n), relax=False)
+                   youngs_modulus=float(e), mu=float(data["mu"]), n_edges=int(n), relax=False, **contact)
         cell.load_state(data)
         return cell
