@@ -23,7 +23,7 @@ QUICK = [
     ("relaxations.h5", "relaxations", {"mu": 0.5, "starts": "4.3,1.8;3.6,2.3", "lx": None, "ly": None,
                                        "n": (1, 1)}),
     ("terminal.h5", "terminal", {"mu": "0.5", "starts": "2.134,3.201"}),
-    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.3, "steps": 4, "start": "2.134,3.201"}),
+    ("continuation.h5", "continuation", {"mu_from": 0.5, "mu_to": 0.4, "steps": 2, "start": "2.134,3.201"}),
 ]
 
 FULL = [

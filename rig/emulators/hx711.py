@@ -85,7 +85,6 @@ class Hx711Emulator(ByteDevice):
         self._t0 = time.monotonic()
         self._last_line: bytes | None = None
         self._inbox = bytearray()
-        self._fault_counts: dict[str, int] = {}
         self.banner_sent = False
 
     # -- the analogue side -------------------------------------------------------------------------------
@@ -103,17 +102,7 @@ class Hx711Emulator(ByteDevice):
         return out[0], out[1]
 
     def _fault(self, name: str) -> dict[str, Any] | None:
-        params = self.world.faults.active(name)
-        if params is None:
-            return None
-        if "count" in params:
-            used = self._fault_counts.get(name, 0) + 1
-            if used > int(params["count"]):
-                self.world.faults.clear(name)
-                self._fault_counts.pop(name, None)
-                return None
-            self._fault_counts[name] = used
-        return params
+        return self.world.faults.take(name)
 
     def sample_line(self) -> bytes:
         """The next line the firmware prints (advances the sequence number)."""

@@ -82,7 +82,6 @@ class TruevoltEmulator(ByteDevice):
         self.serial = str(params.get("serial", "MY60000001"))
         self._rng = np.random.default_rng(int(params.get("seed", 0)))
         self._inbox = bytearray()
-        self._fault_counts: dict[str, int] = {}
         self.reads = 0
         self.reset()
 
@@ -118,17 +117,7 @@ class TruevoltEmulator(ByteDevice):
     # -- faults --------------------------------------------------------------------------------------------
 
     def _fault(self, name: str) -> dict[str, Any] | None:
-        params = self.world.faults.active(name)
-        if params is None:
-            return None
-        if "count" in params:
-            used = self._fault_counts.get(name, 0) + 1
-            if used > int(params["count"]):
-                self.world.faults.clear(name)
-                self._fault_counts.pop(name, None)
-                return None
-            self._fault_counts[name] = used
-        return params
+        return self.world.faults.take(name)
 
     # -- the SCPI parser -----------------------------------------------------------------------------------
 

@@ -97,6 +97,28 @@ class FaultBoard:
             params = self._faults.get(name)
             return None if params is None else dict(params)
 
+    def take(self, name: str) -> dict[str, Any] | None:
+        """Use fault ``name`` once: its parameters, or None if it is not injected.
+
+        A fault injected with ``count=n`` fires n times in all, whichever emulators of the world use it
+        (two meters on one world share the n), and is cleared by the use after its last; without
+        ``count`` it fires until cleared.  Atomic, so concurrent emulators never over-use a count.
+        """
+        with self._lock:
+            params = self._faults.get(name)
+            if params is None:
+                return None
+            if "count" in params:
+                left = int(params["count"])
+                if left <= 0:
+                    del self._faults[name]
+                    return None
+                if left == 1:
+                    del self._faults[name]
+                else:
+                    self._faults[name] = {**params, "count": left - 1}
+            return dict(params)
+
 
 class World:
     """One rig's shared far end.

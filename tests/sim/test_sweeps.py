@@ -79,14 +79,14 @@ def test_a_failing_task_is_recorded_and_the_others_finish(tmp_path: Path, client
 
 def test_interrupted_sweep_resumes_with_the_same_command(tmp_path: Path) -> None:
     out = tmp_path / "long.h5"
-    cmd = [sys.executable, "-m", "rig.cli.main", "sim", "sweep", "cantilever", "--loads", "1,2,3,4,5,6,7,8",
-           "--edges", "60,120", "--workers", "1", "--out", str(out), "--no-progress"]
+    cmd = [sys.executable, "-m", "rig.cli.main", "sim", "sweep", "cantilever", "--loads", "1,2,3,4,5,6,7,8,9,10",
+           "--edges", "100,200,400", "--workers", "1", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.monotonic() + 120
     done_before = 0
     while time.monotonic() < deadline:
-        time.sleep(0.5)
+        time.sleep(0.2)
         if out.exists():
             try:
                 done_before = len(read_sweep(out)["tasks"])
@@ -98,15 +98,15 @@ def test_interrupted_sweep_resumes_with_the_same_command(tmp_path: Path) -> None
     os.killpg(proc.pid, signal.SIGINT)
     proc.communicate(timeout=60)
     stored = len(read_sweep(out)["tasks"])
-    assert stored < 16, "the sweep finished before it could be interrupted; make it longer"
+    assert stored < 30, "the sweep finished before it could be interrupted; make it longer"
     again = subprocess.run([*cmd, "--json"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     import json
 
     report = json.loads(again.stdout)
     assert report["tasks_skipped"] == stored
-    assert report["tasks_done"] == 16 - stored
-    assert len(read_sweep(out)["tasks"]) == 16
+    assert report["tasks_done"] == 30 - stored
+    assert len(read_sweep(out)["tasks"]) == 30
 
 
 def test_bad_starts_are_named() -> None:
