@@ -46,6 +46,28 @@ def landscape_rate(workers: int, nx: int, ny: int, lx: tuple[float, float], ly: 
             "seconds": seconds, "points_per_s": points / seconds, "tasks_per_s": report.total / seconds}
 
 
+def _preset_summary(stdout: str, sweeps_dir: Path) -> str:
+    """Tasks per sweep (failed ones named) and the DER terminal points T_num(mu) the preset found."""
+    import json
+
+    from analysis.figures.data import load_sweeps
+    from analysis.figures.paper import terminal_points
+
+    try:
+        reports = json.loads(stdout)["sweeps"]
+    except (ValueError, KeyError):
+        return "no JSON report"
+    parts = [f"{name}: {r['tasks_done'] + r['tasks_skipped']}/{r['tasks_total']} tasks"
+             + (f", {r['tasks_failed']} failed ({', '.join(r['failures'])})" if r["tasks_failed"] else "")
+             for name, r in reports.items()]
+    t_num = terminal_points(load_sweeps(sweeps_dir))
+    if t_num:
+        parts.append("T_num(mu) [l]: " + "; ".join(
+            f"mu={m:g}: ({p['lx_over_l']:.4f}, {p['ly_over_l']:.4f}), tan theta {p['tan_theta']:.3f}"
+            for m, p in t_num.items()))
+    return "; ".join(parts) + "."
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--nx", type=int, default=4)
@@ -53,15 +75,18 @@ def main() -> int:
     ap.add_argument("--lx", type=float, nargs=2, default=(3.2, 4.4))
     ap.add_argument("--ly", type=float, nargs=2, default=(1.5, 2.1))
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--keep", default=None, metavar="DIR", help="keep the presets' sweeps and figures in DIR/NAME")
     args = ap.parse_args()
     rows = [landscape_rate(w, args.nx, args.ny, tuple(args.lx), tuple(args.ly)) for w in (1, 2)]
     presets = []
     for name in ("quick", "full") if args.full else ("quick",):
         with tempfile.TemporaryDirectory() as tmp:
+            out = Path(args.keep) / name if args.keep else Path(tmp)
             t0 = time.perf_counter()
             proc = subprocess.run([sys.executable, "-m", "rig.cli.main", "figures", f"--{name}", "--workers", "2",
-                                   "--out", tmp, "--json"], capture_output=True, text=True)
-            presets.append((name, time.perf_counter() - t0, proc.returncode))
+                                   "--out", str(out), "--json"], capture_output=True, text=True)
+            seconds = time.perf_counter() - t0
+            presets.append((name, seconds, proc.returncode, _preset_summary(proc.stdout, out / "sweeps")))
     lines = [HEAD, "", f"Command: `python benchmarks/sweeps.py --nx {args.nx} --ny {args.ny}"
              f"{' --full' if args.full else ''}`; machine: {machine()}.", "",
              f"Landscape sweep, {args.nx} x {args.ny} frictionless cells (lx {args.lx[0]}-{args.lx[1]} mm, "
@@ -78,8 +103,8 @@ def main() -> int:
     import os
 
     lines += [f"- load average at the end: {', '.join(f'{v:.1f}' for v in os.getloadavg())}", ""]
-    for name, seconds, rc in presets:
-        lines.append(f"- `knitrig figures --{name} --workers 2`: {seconds:.0f} s wall (exit {rc}).")
+    for name, seconds, rc, summary in presets:
+        lines.append(f"- `knitrig figures --{name} --workers 2`: {seconds:.0f} s wall (exit {rc}); {summary}")
     section = "\n".join(lines) + "\n\n"
     path = ROOT / "benchmarks" / "RESULTS.md"
     text = path.read_text()

@@ -111,9 +111,9 @@ class JerseyCell:
         Edges per stitch (a multiple of 4; 16 per quarter stitch by default).
     contact_force : float
         Reference normal force [N] at which the overlap is ``overlap_fraction * d``.  The default, 1 % of
-        ``d`` at 0.5 N, keeps the overlap under 1 % of ``d`` up to the contact forces of a cell stretched by
-        20 % (0.42 N; the boundary forces are then 0.36 N per row and 1.3 N per column); at rest (contact
-        forces ~16 mN) it is 0.2 % of ``d``.
+        ``d`` at 0.8 N, keeps the overlap under 1 % of ``d`` up to the contact forces of a cell stretched by
+        20 % from rest (0.4-0.65 N; the boundary forces are then ~0.4 N per row and 1.3-1.5 N per column);
+        at rest (contact forces ~16 mN) it is 0.14 % of ``d``.
     overlap_fraction : float
         Target overlap at ``contact_force``, as a fraction of ``d``.
     tangential_stiffness : float, optional
@@ -131,7 +131,7 @@ class JerseyCell:
 
     def __init__(self, lx: float, ly: float, stitch_length: float = STITCH_LENGTH, diameter: float = DIAMETER,
                  youngs_modulus: float = YOUNGS_MODULUS, mu: float = MU, n_edges: int = 64,
-                 contact_force: float = 0.5, overlap_fraction: float = 0.01,
+                 contact_force: float = 0.8, overlap_fraction: float = 0.01,
                  tangential_stiffness: float | None = None, relax: bool = True) -> None:
         for name, value in (("lx", lx), ("ly", ly), ("stitch_length", stitch_length), ("diameter", diameter)):
             if not (np.isfinite(value) and value > 0):

@@ -145,6 +145,7 @@ def _relax_report(cell, res) -> dict:
         "contacts": _contacts_block(cell),
         "increments": res.increments,
         "newton_iterations": res.newton_iterations,
+        "rejected_steps": res.rejected_steps,
         "max_overlap_over_d": res.max_overlap / cell.diameter,
         "seconds": res.seconds,
     }

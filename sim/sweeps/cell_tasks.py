@@ -63,7 +63,8 @@ def _relaxation_record(cell: Any, res: Any) -> dict[str, Any]:
         "trajectory_fx": np.asarray(res.fx), "trajectory_fy": np.asarray(res.fy),
         "rest_lx": res.lx[-1], "rest_ly": res.ly[-1], "rest_fx": res.fx[-1], "rest_fy": res.fy[-1],
         "converged": bool(res.converged), "increments": res.increments,
-        "newton_iterations": res.newton_iterations, "max_overlap": res.max_overlap, "message": res.message,
+        "newton_iterations": res.newton_iterations, "rejected_steps": res.rejected_steps,
+        "max_overlap": res.max_overlap, "message": res.message,
         **_energies(cell),
     }
     from sim.cell.braid import braid_of

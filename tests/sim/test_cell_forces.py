@@ -44,18 +44,22 @@ def test_boundary_forces_are_the_energy_derivatives_frictionless(frictionless):
     cell = frictionless
     base = cell.save_state()
     fx, fy = cell.forces()
-    h = 2e-4 * L
+    # A small step: the frictionless cell is soft, and at 2e-4 l the compressed side already lands on a
+    # neighbouring equilibrium (fy 0.31 instead of 0.19 mN); the one-sided differences guard against that.
+    h = 5e-5 * L
+    e0 = total_energy(cell)
     energies = {}
     for name, (dx, dy) in {"x+": (h, 0), "x-": (-h, 0), "y+": (0, h), "y-": (0, -h)}.items():
         cell.load_state(base)
         cell.step_to(base["lx"] + dx, base["ly"] + dy)
         energies[name] = total_energy(cell)
     cell.load_state(base)
-    dE_dlx = (energies["x+"] - energies["x-"]) / (2 * h)
-    dE_dly = (energies["y+"] - energies["y-"]) / (2 * h)
     scale = max(abs(fx), abs(fy))
-    assert fx == pytest.approx(dE_dlx, rel=2e-3, abs=2e-3 * scale)
-    assert fy == pytest.approx(dE_dly, rel=2e-3, abs=2e-3 * scale)
+    for axis, f in (("x", fx), ("y", fy)):
+        forward, backward = (energies[axis + "+"] - e0) / h, (e0 - energies[axis + "-"]) / h
+        assert forward == pytest.approx(backward, rel=0.05, abs=0.02 * scale), f"{axis}: another equilibrium"
+        # measured: fy 0.19473379 mN against 0.19473373 mN, fx -18.8346 mN likewise
+        assert f == pytest.approx((energies[axis + "+"] - energies[axis + "-"]) / (2 * h), rel=1e-4, abs=1e-5 * scale)
 
 
 def test_save_and_restart_reproduce_the_state(frictionless, tmp_path):

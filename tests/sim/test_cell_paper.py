@@ -35,8 +35,8 @@ def test_relaxation_reaches_a_rest_state_held_by_friction(rest):
     assert res.max_overlap < 0.01 * cell.diameter
     assert braid.n_contacts >= 2
     # The rest state is held: increments at the same size do not creep.  The contacts rest on the Coulomb
-    # cone, whose radius mu N lags one increment, so the first increments settle N (geometrically, measured
-    # 1e-7, 8e-9, 1e-10 m) onto a fixed point where nothing changes any more.
+    # cone, whose radius mu N lags one increment, so the first increments settle N (geometrically: 1e-7, 8e-9,
+    # 1e-10 m in one measured case) onto a fixed point where nothing changes any more.
     pos = np.concatenate([cell.system.node_dofs(0, i) for i in range(cell.rod.n_nodes)])
     start, moves = cell.x.copy(), []
     for _ in range(6):
@@ -134,7 +134,7 @@ def test_terminal_point_of_the_der_is_the_models_t(rest, second_rest, terminal_r
 
     t = curve_and_terminal(0.5)[2]
     tx, ty = terminal_rest.lx / L, terminal_rest.ly / L
-    # measured: (0.2463, 0.3079) against (0.2553, 0.3118), 0.010 l apart; the curve spans ~0.45 l
+    # measured: (0.2488, 0.3068) against (0.2553, 0.3118), 0.008 l apart; the curve spans ~0.45 l
     assert np.hypot(tx - t.lx_over_l, ty - t.ly_over_l) < 0.02
     for cell in (rest[0], second_rest):
         assert cell.ly / L < ty and cell.lx / L > tx
@@ -151,16 +151,16 @@ def test_terminal_inclination_is_bounded_by_the_friction_cone(terminal_rest):
     mu = 0.5
     exact_max = mu / (abs(np.cos(phi)) * np.sqrt(1 - (mu * np.tan(phi)) ** 2))
     assert 0 < b.tan_theta < exact_max
-    assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.767 against 0.707
-    assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 1.03 pi)
+    assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.748 against 0.707
+    assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 1.01 pi)
 
 
 def test_decreasing_mu_moves_the_terminal_point_down_the_valley(terminal_rest, tmp_path):
     """The paper's continuation (Fig. 3, red line) from T_num(0.5): as mu decreases the rest state goes down
     the milder slope (larger lx, smaller ly) and stays on the curve.  It moves in stick-slip: the braid holds
     while it is inside the cone of the smaller mu and slides when it leaves it, so at every rest state
-    tan(theta) is within the exact bound of Eq. 6 with the DER's phi (measured: lx 0.2485 -> 0.2883 l by
-    mu = 0.4, tan(theta) 0.77 -> 0.59 against Eq. 7's 0.57)."""
+    tan(theta) is within the exact bound of Eq. 6 with the DER's phi (measured: lx 0.2488 -> 0.2962 l by
+    mu = 0.4, tan(theta) 0.75 -> 0.555 against Eq. 7's 0.566)."""
     from analysis.elastica import curve_and_terminal
     from sim.cell.braid import paper_angles
     from sim.cell.relaxation import continuation
