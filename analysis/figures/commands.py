@@ -15,7 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     preset = p.add_mutually_exclusive_group()
     preset.add_argument("--quick", action="store_true",
                         help="first run the small preset of sweeps (minutes on 2 cores) into --sweeps or OUT/sweeps")
-    preset.add_argument("--full", action="store_true", help="first run the full preset of sweeps (hours)")
+    preset.add_argument("--full", action="store_true",
+                        help="first run the full preset of sweeps (about 16 min on 2 cores)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="LocalCluster workers (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="an existing dask scheduler")
     p.add_argument("--mu", type=float, default=0.5, help="friction of the rest states shown in Fig. 2 and 5a-b")
