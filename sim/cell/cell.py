@@ -157,7 +157,12 @@ class JerseyCell:
         c.ghost_twist(0, n, source=(0, 0))
         self.constraints = c
         self.ghost_dofs = np.concatenate([self.system.node_dofs(0, n), self.system.node_dofs(0, n + 1)])
-        seg = SegmentSet(self.system, [0.5 * self.diameter], exclude=2, periodic_rods={0: (1, 0)},
+        # Neighbouring segments of the yarn touch at their shared nodes; those within 1.5 d of arc length
+        # are kept out of the contact search (a straight stretch of them would be closer than d when the
+        # edges are shorter than d / 2: with 128 edges per stitch a count of 2 made every third segment
+        # "touch" at ~0.17 N).  64 edges per stitch (0.98 d each) give the former count, 2.
+        exclude = max(2, int(np.ceil(1.5 * self.diameter / float(rest.min()) - 1e-9)))
+        seg = SegmentSet(self.system, [0.5 * self.diameter], exclude=exclude, periodic_rods={0: (1, 0)},
                          segment_counts={0: n})
         self.geometry = ContactGeometry(seg, lattice=self._lattice(), cutoff=0.5 * self.diameter)
         self.law = CubicPenalty.for_overlap(contact_force, overlap_fraction * self.diameter)
