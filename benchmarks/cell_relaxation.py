@@ -31,6 +31,8 @@ def machine() -> str:
 
 def main() -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from results_file import write_section
+
     from sim.cell.cell import JerseyCell
     from sim.cell.relaxation import energy_point, relax
 
@@ -68,15 +70,8 @@ def main() -> int:
         f"(0.30 l, 0.20 l) in {pre.seconds:.1f} s ({pre.increments} increments, converged={pre.converged}).",
         "",
     ]
-    path = Path(__file__).with_name("RESULTS.md")
-    text = path.read_text()
     block = START + "\n" + "\n".join(lines) + END + "\n"
-    if START in text and END in text:
-        text = text[: text.index(START)] + block + text[text.index(END) + len(END) + 1:]
-    else:
-        marker = text.index("<!-- sections")
-        text = text[:marker] + block + text[marker:]
-    path.write_text(text)
+    write_section(block, START, END)
     print(block)
     return 0
 

@@ -15,12 +15,14 @@ import tempfile
 import time
 from pathlib import Path
 
+from results_file import write_section
+
 from sim.sweeps.builders import build_spec
 from sim.sweeps.engine import dask_client, run_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
-MARK = "<!-- sections: each benchmark adds its section above this line -->"
 HEAD = "## Sweeps on dask (benchmarks/sweeps.py)"
+BEGIN = "<!-- sweeps: begin -->"
+END = "<!-- sweeps: end -->"
 
 
 def machine() -> str:
@@ -105,16 +107,8 @@ def main() -> int:
     lines += [f"- load average at the end: {', '.join(f'{v:.1f}' for v in os.getloadavg())}", ""]
     for name, seconds, rc, summary in presets:
         lines.append(f"- `knitrig figures --{name} --workers 2`: {seconds:.0f} s wall (exit {rc}); {summary}")
-    section = "\n".join(lines) + "\n\n"
-    path = ROOT / "benchmarks" / "RESULTS.md"
-    text = path.read_text()
-    if HEAD in text:
-        start = text.index(HEAD)
-        end = text.find("\n## ", start + 1)
-        end = text.index(MARK) if end == -1 else end + 1
-        text = text[:start] + text[end:]
-    text = text.replace(MARK, section + MARK)
-    path.write_text(text)
+    section = "\n".join([BEGIN, *lines, END]) + "\n"
+    write_section(section, BEGIN, END)
     print(section)
     return 0
 

@@ -35,7 +35,7 @@ class RelaxationResult:
     max_overlap : float
         Largest thread overlap met along the way [m].
     rejected_steps : int
-        Steps undone because they overshot (``adaptive``).
+        Steps undone because they overshot (gains ``common`` and ``per-axis``).
     seconds : float
     message : str
     """

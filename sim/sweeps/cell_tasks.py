@@ -57,7 +57,7 @@ def landscape_line(params: dict[str, Any]) -> dict[str, Any]:
     return {"lx": np.asarray(lxs), "ly": ly, "energy_J": total, **{k: np.asarray(v) for k, v in rows.items()}}
 
 
-def _relaxation_record(cell: Any, res: Any) -> dict[str, Any]:
+def _relaxation_record(cell: Any, res: Any, braid: bool = True) -> dict[str, Any]:
     out: dict[str, Any] = {
         "trajectory_lx": np.asarray(res.lx), "trajectory_ly": np.asarray(res.ly),
         "trajectory_fx": np.asarray(res.fx), "trajectory_fy": np.asarray(res.fy),
@@ -67,6 +67,8 @@ def _relaxation_record(cell: Any, res: Any) -> dict[str, Any]:
         "max_overlap": res.max_overlap, "message": res.message,
         **_energies(cell),
     }
+    if not braid:
+        return out
     from sim.cell.braid import braid_of
 
     for k, v in vars(braid_of(cell)).items():
@@ -97,7 +99,7 @@ def continuation(params: dict[str, Any]) -> dict[str, Any]:
     from sim.cell.braid import braid_of
 
     first = relax(cell)
-    start = {f"start_{k}": v for k, v in _relaxation_record(cell, first).items() if not k.startswith("braid")}
+    start = {f"start_{k}": v for k, v in _relaxation_record(cell, first, braid=False).items()}
     braids: dict[str, list[float]] = {}
 
     def measure(mu: float, res: Any) -> None:

@@ -149,8 +149,7 @@ def test_terminal_inclination_is_bounded_by_the_friction_cone(terminal_rest):
     b = braid_of(terminal_rest)
     phi, psi = paper_angles(b.phi_alpha, b.phi_beta, b.psi_alpha, b.psi_beta)
     mu = 0.5
-    exact_max = mu / (abs(np.cos(phi)) * np.sqrt(1 - (mu * np.tan(phi)) ** 2))
-    assert 0 < b.tan_theta < exact_max
+    assert 0 < b.tan_theta < tan_theta_max(mu, phi, exact=True)
     assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.748 against 0.707
     assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 1.01 pi)
 
@@ -162,6 +161,7 @@ def test_decreasing_mu_moves_the_terminal_point_down_the_valley(terminal_rest, t
     tan(theta) is within the exact bound of Eq. 6 with the DER's phi (measured: lx 0.2488 -> 0.2962 l by
     mu = 0.4, tan(theta) 0.75 -> 0.555 against Eq. 7's 0.566)."""
     from analysis.elastica import curve_and_terminal
+    from analysis.elastica.friction_cone import tan_theta_max
     from sim.cell.braid import paper_angles
     from sim.cell.relaxation import continuation
 
@@ -172,7 +172,7 @@ def test_decreasing_mu_moves_the_terminal_point_down_the_valley(terminal_rest, t
     def measure(mu, res):
         b = braid_of(cell)
         phi, _ = paper_angles(b.phi_alpha, b.phi_beta, b.psi_alpha, b.psi_beta)
-        states.append((mu, b.tan_theta, mu / (abs(np.cos(phi)) * np.sqrt(1 - (mu * np.tan(phi)) ** 2))))
+        states.append((mu, b.tan_theta, tan_theta_max(mu, phi, exact=True)))
 
     path = continuation(cell, 0.5, 0.4, n_steps=5, on_rest=measure)
     assert all(res.converged for _, res in path)
