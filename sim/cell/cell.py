@@ -129,6 +129,8 @@ class JerseyCell:
     :meth:`forces` ``-> (fx, fy)`` [N per row/column], :meth:`centrelines` for rendering.
     """
 
+    INITIAL_PENALTY_SCALES = (1e-2, 1.0)  # the initial relaxation's penalty stages, times the true one
+
     def __init__(self, lx: float, ly: float, stitch_length: float = STITCH_LENGTH, diameter: float = DIAMETER,
                  youngs_modulus: float = YOUNGS_MODULUS, mu: float = MU, n_edges: int = 64,
                  contact_force: float = 0.8, overlap_fraction: float = 0.01,
@@ -186,9 +188,28 @@ class JerseyCell:
     def _relax_initial(self, step: float | None = None, max_rounds: int = 400) -> None:
         """Bring the initial curve to equilibrium in proximal steps of at most about ``step`` (default d/2).
 
-        The proximal stiffness adapts like a trust region: halved while the yarn moves less than half a
-        step per round, doubled when it moves more than a step.
+        The initial curve overlaps its images by up to ~0.45 d, where the contact penalty pushes with
+        ~1.5 kN; the yarn is first relaxed under a penalty 100 times softer (~15 N at that overlap, 7 % d
+        overlap at its equilibrium), then under the true one from there.  With the true penalty from the
+        start the proximal solves at 128 edges per stitch failed until the proximal stiffness had grown
+        so large that the yarn stopped moving far from equilibrium; at 64 edges both paths end at the same
+        equilibrium (fx to 1e-10 mN).
         """
+        law = self.law
+        for scale in self.INITIAL_PENALTY_SCALES:
+            self._set_law(law if scale == 1.0 else CubicPenalty(law.stiffness * scale))
+            try:
+                self._proximal_rounds(step, max_rounds)
+            finally:
+                self._set_law(law)
+        self._solve(max_iter=200)
+
+    def _set_law(self, law: CubicPenalty) -> None:
+        self.law = self.normal.law = self.friction.law = law
+
+    def _proximal_rounds(self, step: float | None, max_rounds: int) -> None:
+        """Proximal steps to equilibrium; the proximal stiffness adapts like a trust region: halved while
+        the yarn moves less than half a step per round, doubled when it moves more than a step."""
         step = 0.5 * self.diameter if step is None else step
         pos = np.concatenate([self.system.node_dofs(0, i) for i in range(self.rod.n_nodes)])
         P, _ = self.constraints.reduction()
@@ -199,6 +220,7 @@ class JerseyCell:
                 break
             k = res / step if k is None else k
             for _ in range(6):
+                self.geometry.hold_counted()
                 prox = ProximalTerm(self.system.ndof, pos, k, self.x)
                 r = solve_static(self.system, self.constraints, x0=self.x, terms=[*self.terms, prox],
                                  tol=1e-3 * res, max_iter=50)
@@ -214,7 +236,6 @@ class JerseyCell:
             if moved < 1e-4 * step:
                 break
             k = 0.5 * k if moved < 0.5 * step else (2.0 * k if moved > step else k)
-        self._solve(max_iter=200)
 
     @classmethod
     def at_size(cls, lx: float, ly: float, **kwargs) -> JerseyCell:
@@ -271,6 +292,7 @@ class JerseyCell:
     def _solve(self, max_iter: int = 100) -> None:
         """Newton to equilibrium; restarted in chunks (a fresh Hessian shift) while the residual falls."""
         x = self.x
+        self.geometry.hold_counted()
         best = (np.inf, np.inf)
         used = stalls = 0
         while used < max_iter:
@@ -425,7 +447,8 @@ class JerseyCell:
         a1, tref, mref = self.system.reference_state()
         out = {"x": self.x.copy(), "lx": np.array(self.lx), "ly": np.array(self.ly), "mu": np.array(self.mu),
                "ref_a1": a1, "ref_t": tref, "ref_m": mref,
-               "counters": np.array([self.newton_iterations, self.increments])}
+               "counters": np.array([self.newton_iterations, self.increments]),
+               "counted": self.geometry.counted_array()}
         for k, v in self.friction.save().items():
             out["friction_" + k] = v
         return out
@@ -441,6 +464,7 @@ class JerseyCell:
         self.system.restore((np.asarray(state["ref_a1"]), np.asarray(state["ref_t"]), np.asarray(state["ref_m"])))
         self.system.accept(x)
         self.x = x.copy()
+        self.geometry.hold_counted(np.asarray(state["counted"]) if "counted" in state else ())
         self.friction.load({k[len("friction_"):]: state[k] for k in state if k.startswith("friction_")})
         self.newton_iterations, self.increments = (int(v) for v in np.asarray(state["counters"]))
 

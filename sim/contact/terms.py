@@ -12,6 +12,15 @@ segments.  A pair whose closest point is at an end of a segment is dropped when 
 across that node reaches the same contact (its own closest point there is interior, or it is the one of
 the two kept by index), so that each contact is counted once and the energy stays continuous as a contact
 moves from one segment to the next.
+
+That rule is not continuous everywhere: where a thread presses into the concave corner of another's
+polyline, the pair across the corner node has two minima of its distance (one inside each segment)
+that merge and split as the nodes move, and the pair at the node switches between dropped and counted
+while it overlaps; the energy then jumps by its penalty and a Newton solve can stall on the edge of the
+jump (seen with 128 edges per stitch: a jump of 3e-11 J blocked every line search at a residual of
+0.5 mN).  :meth:`ContactGeometry.hold_counted` makes the counted set monotone within one solve: a pair
+counted (kept and overlapping) at any configuration of the solve stays counted while it overlaps, so the
+energy the solve minimises is continuous; the set is reset at the next solve.
 """
 
 from __future__ import annotations
@@ -73,6 +82,32 @@ class ContactGeometry:
         self.margin = 2.0 * rmax
         self._list_ref = None
         self._list = None
+        self.counted: set[PairKey] | None = None
+
+    def hold_counted(self, keys=()) -> None:
+        """Start a solve: from now on, a pair once counted stays counted while it overlaps.
+
+        ``keys`` seeds the set (to restore a saved state's).  :meth:`release_counted` goes back to the
+        plain duplicate rule.
+        """
+        self.counted = {self._key(k) for k in keys}
+        self._cache_x = None
+
+    def release_counted(self) -> None:
+        self.counted = None
+        self._cache_x = None
+
+    @staticmethod
+    def _key(k) -> PairKey:
+        if isinstance(k, tuple) and len(k) == 3 and isinstance(k[2], tuple):
+            return k
+        row = [int(v) for v in np.asarray(k).ravel()]
+        return row[0], row[1], tuple(row[2:])
+
+    def counted_array(self) -> np.ndarray:
+        """The held set as rows ``(a, b, shift...)`` (for saving a state)."""
+        rows = [(a, b, *shift) for a, b, shift in sorted(self.counted or ())]
+        return np.array(rows, dtype=np.int64).reshape(len(rows), 2 + len(self.lattice))
 
     def set_lattice(self, lattice) -> None:
         """Change the lattice vectors [m] (the cell size), between solves."""
@@ -114,6 +149,12 @@ class ContactGeometry:
                 key = cands[idx]
                 out[key] = self.pair(x, key, derivatives=False)
         self._mark_duplicates(out)
+        if self.counted is not None:
+            for key, pg in out.items():
+                if key in self.counted:
+                    pg.kept = True
+                elif pg.kept and pg.gap < 0.0:
+                    self.counted.add(key)
         for pg in out.values():
             if pg.kept and pg.gap < 0.0:
                 full = self.pair(x, pg.key, derivatives=True)
@@ -453,13 +494,23 @@ class CoulombFriction:
         return SpringState(pg.cp.s, pg.cp.t, Ac @ xq, u, n, self.law.force(pg.gap))
 
     def commit(self, x: np.ndarray) -> None:
-        """Carry the friction state to the next increment from the converged configuration ``x``."""
+        """Carry the friction state to the next increment from the converged configuration ``x``.
+
+        A pair that starts touching takes over the elongation of the nearest spring of the last increment
+        along both threads, within one thread diameter of arc length: the spring of a contact that moved
+        on to this pair (a sliding contact can cross several short segments in one increment), or of the
+        pair beside it when a contact near a node spreads over two pairs.  The slip field of one contact
+        is continuous, so a pair that joins it starts where its neighbour is (capped to its own cone)
+        instead of at zero elongation, unloaded while the contact slides.
+        """
         pairs = self.geometry.evaluate(x)
         new: dict[PairKey, SpringState] = {}
-        carried: dict[PairKey, np.ndarray] = {}
+        springs: dict[PairKey, np.ndarray] = {}  # every spring of the last increment: its elongation now
         for key, st in self.state.items():
             pg = pairs.get(key)
             if pg is None or not (pg.kept and pg.gap < 0.0):
+                if st.N > 0.0:
+                    springs[key] = self._spring(x, key, st)[1]
                 continue
             _, u, J = self._spring(x, key, st)
             N = self.law.force(pg.gap)
@@ -467,32 +518,57 @@ class CoulombFriction:
             sticks = self.mu == 0.0 or self.kt * float(np.linalg.norm(u)) <= self.mu * st.N
             if sticks and float(n @ st.n) > np.cos(self.REANCHOR_ANGLE):
                 new[key] = SpringState(st.s, st.t, st.c0, st.u0, st.n, N)
-                carried[key] = u
+                springs[key] = u
             else:
                 un = float(np.linalg.norm(u))
                 ucone = u if sticks or un == 0.0 else (self.mu * st.N / self.kt) * (u / un)
                 new[key] = self._anchor(x, pg, ucone)
-                carried[key] = new[key].u0
-        seg = self.geometry.segments
+                springs[key] = ucone
         for key, pg in pairs.items():
             if key in new or not (pg.kept and pg.gap < 0.0):
                 continue
-            u0 = None
-            a, b, shift = key
-            zero = (0,) * len(shift)
-            for step_a in (-1, 0, 1):
-                for step_b in (-1, 0, 1):
-                    na = seg.neighbour(a, step_a, zero) if step_a else (a, zero)
-                    nb = seg.neighbour(b, step_b, shift) if step_b else (b, shift)
-                    if na is None or nb is None:
-                        continue
-                    rel = tuple(s - t for s, t in zip(nb[1], na[1], strict=True))
-                    okey, swapped = self.geometry.canonical(na[0], nb[0], rel)
-                    if okey in carried and okey not in pairs or (okey in carried and not pairs[okey].kept):
-                        if u0 is None:
-                            u0 = -carried[okey] if swapped else carried[okey]
+            u0 = self._handed_over(x, key, springs) if springs else None
+            if u0 is not None:
+                un = float(np.linalg.norm(u0))
+                bound = self.mu * self.law.force(pg.gap) / self.kt
+                u0 = u0 if un <= bound or un == 0.0 else bound * u0 / un
             new[key] = self._anchor(x, pg, u0)
         self.state = new
+
+    def _handed_over(self, x: np.ndarray, key: PairKey, springs: dict[PairKey, np.ndarray]) -> np.ndarray | None:
+        """The elongation of the nearest of ``springs`` along the two threads of ``key`` (or None)."""
+        seg = self.geometry.segments
+        p0, p1 = seg.endpoints(x)
+        a, b, shift = key
+        zero = (0,) * len(shift)
+        reach = 2.0 * float(seg.radius.max(initial=0.0))
+
+        def walk(start, image):
+            """(steps, segment, image) within ``reach`` of arc length on both sides of ``start``."""
+            out = [(0, start, image)]
+            for step in (-1, 1):
+                cur, length = (start, image), 0.0
+                for k in range(1, 10_000):
+                    nxt = seg.neighbour(cur[0], step, cur[1])
+                    if nxt is None:
+                        break
+                    cur = nxt
+                    out.append((k, cur[0], cur[1]))
+                    length += float(np.linalg.norm(p1[cur[0]] - p0[cur[0]]))
+                    if length >= reach:
+                        break
+            return out
+
+        best = None
+        for ka, na, sa in walk(a, zero):
+            for kb, nb, sb in walk(b, shift):
+                if ka == kb == 0:
+                    continue
+                rel = tuple(s - t for s, t in zip(sb, sa, strict=True))
+                okey, swapped = self.geometry.canonical(na, nb, rel)
+                if okey in springs and (best is None or ka + kb < best[0]):
+                    best = (ka + kb, -springs[okey] if swapped else springs[okey])
+        return None if best is None else best[1]
 
     def contacts(self, x: np.ndarray) -> list[ContactRecord]:
         """The contacts of configuration ``x`` with their forces (friction with this increment's state)."""

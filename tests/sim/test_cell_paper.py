@@ -63,9 +63,10 @@ def test_equal_normal_forces_and_opposite_contact_angles_near_3pi_over_4(rest):
     assert abs(b.phi_alpha) == pytest.approx(3 * np.pi / 4, abs=0.08 * np.pi)
 
 
-@pytest.mark.xfail(reason="the centre-line distance at O' (largest between alpha and beta) is 1.17 d at the rest "
-                          "state from (0.36 l, 0.19 l) and 1.04-1.14 d at the terminal points T_num(0.2-0.5) "
-                          "with 64 edges per stitch; the paper's DER gives 1.03 d", strict=False)
+@pytest.mark.xfail(reason="the centre-line distance at O' (largest between alpha and beta) converges under mesh "
+                          "refinement to ~1.13 d at T_num(0.5) (1.10, 1.13, 1.13 d with 64, 128, 256 edges per "
+                          "stitch) and is 1.16-1.19 d at the rest state from (0.36 l, 0.19 l); the paper's DER "
+                          "gives 1.03 d: a difference of the model, not of the resolution", strict=False)
 def test_centreline_distance_at_o_prime_near_1_03_d(rest):
     cell, _, b = rest
     assert b.centreline_distance / cell.diameter == pytest.approx(1.03, abs=0.03)
@@ -120,12 +121,15 @@ def terminal_rest():
 
 def test_friction_is_mobilised_at_rest_states_reached_by_the_protocol(rest, terminal_rest):
     """Eq. 6 assumes f_t = mu f_n at both contact points; the protocol never turns the cell size back, so the
-    springs stay on the Coulomb cone down to rest."""
+    springs stay near the Coulomb cone down to rest.  With 64 edges per stitch a contact near a node is
+    shared by two segment pairs, each with its own cone (radius lagged one increment), and T_num rests
+    with 90 % of the friction mobilised (measured 0.450, 0.451 at T_num; 0.496, 0.499 at the other rest
+    state); with 128 and 256 edges it is 0.498-0.500 (test_terminal_point_converges_under_refinement)."""
     for cell in (rest[0], terminal_rest):
         b = braid_of(cell)
         for ratio in (b.ratio_alpha, b.ratio_beta):
             assert ratio <= 0.5 * (1 + 1e-6)  # never outside the cone
-            assert ratio > 0.9 * 0.5
+            assert ratio > 0.85 * 0.5
 
 
 def test_terminal_point_of_the_der_is_the_models_t(rest, second_rest, terminal_rest):
@@ -134,10 +138,31 @@ def test_terminal_point_of_the_der_is_the_models_t(rest, second_rest, terminal_r
 
     t = curve_and_terminal(0.5)[2]
     tx, ty = terminal_rest.lx / L, terminal_rest.ly / L
-    # measured: (0.2488, 0.3068) against (0.2553, 0.3118), 0.008 l apart; the curve spans ~0.45 l
+    # measured: (0.2507, 0.3055) against (0.2553, 0.3118), 0.008 l apart; the curve spans ~0.45 l
     assert np.hypot(tx - t.lx_over_l, ty - t.ly_over_l) < 0.02
     for cell in (rest[0], second_rest):
         assert cell.ly / L < ty and cell.lx / L > tx
+
+
+def test_terminal_point_converges_under_refinement(terminal_rest):
+    """T_num(0.5) with 128 edges per stitch: near the 64-edge one and the model's T, and with the friction
+    on the cone at both points (benchmarks/cell_refinement.py adds 256 edges)."""
+    from analysis.elastica import curve_and_terminal
+
+    fine = JerseyCell.at_size(0.22 * L, 0.33 * L, mu=0.5, n_edges=128)
+    res = relax(fine)
+    assert res.converged, res.message
+    # measured T_num: (0.2507, 0.3055) l with 64 edges, (0.2438, 0.3088) with 128, (0.2462, 0.3077) with 256
+    # (each doubling moves it less: 0.0076 then 0.0031 l); tan(theta) 0.751, 0.782, 0.776.  The mesh moves
+    # T_num by less than half the 0.02 l within which it agrees with the model's T.
+    shift = np.hypot(fine.lx - terminal_rest.lx, fine.ly - terminal_rest.ly) / L
+    assert shift < 0.01
+    t = curve_and_terminal(0.5)[2]
+    assert np.hypot(fine.lx / L - t.lx_over_l, fine.ly / L - t.ly_over_l) < 0.02
+    b = braid_of(fine)
+    assert b.tan_theta == pytest.approx(braid_of(terminal_rest).tan_theta, rel=0.05)
+    for ratio in (b.ratio_alpha, b.ratio_beta):  # measured 0.500, 0.498
+        assert 0.95 * 0.5 < ratio <= 0.5 * (1 + 1e-6)
 
 
 def test_terminal_inclination_is_bounded_by_the_friction_cone(terminal_rest):
@@ -150,16 +175,16 @@ def test_terminal_inclination_is_bounded_by_the_friction_cone(terminal_rest):
     phi, psi = paper_angles(b.phi_alpha, b.phi_beta, b.psi_alpha, b.psi_beta)
     mu = 0.5
     assert 0 < b.tan_theta < tan_theta_max(mu, phi, exact=True)
-    assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.748 against 0.707
-    assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 1.01 pi)
+    assert b.tan_theta == pytest.approx(tan_theta_max(mu), rel=0.15)  # measured 0.751 against 0.707
+    assert abs(psi - np.pi) < 0.1 * np.pi  # the maximum of Eq. 6 is near psi = pi (measured 0.96 pi)
 
 
 def test_decreasing_mu_moves_the_terminal_point_down_the_valley(terminal_rest, tmp_path):
     """The paper's continuation (Fig. 3, red line) from T_num(0.5): as mu decreases the rest state goes down
     the milder slope (larger lx, smaller ly) and stays on the curve.  It moves in stick-slip: the braid holds
     while it is inside the cone of the smaller mu and slides when it leaves it, so at every rest state
-    tan(theta) is within the exact bound of Eq. 6 with the DER's phi (measured: lx 0.2488 -> 0.2962 l by
-    mu = 0.4, tan(theta) 0.75 -> 0.555 against Eq. 7's 0.566)."""
+    tan(theta) is within the exact bound of Eq. 6 with the DER's phi (measured: held to mu = 0.44, then
+    lx 0.2507 -> 0.2765 l by mu = 0.4, tan(theta) 0.75 -> 0.624 against Eq. 7's 0.566)."""
     from analysis.elastica import curve_and_terminal
     from analysis.elastica.friction_cone import tan_theta_max
     from sim.cell.braid import paper_angles

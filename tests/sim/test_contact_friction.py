@@ -123,6 +123,28 @@ def test_slip_onset_at_mu_n_and_sliding_at_mu_n():
     assert moves[-1] > 10 * mu * N / KT
 
 
+def test_a_contact_sliding_onto_the_next_segment_keeps_its_friction():
+    """Dragged along rod A, the contact crosses A's node at x = 0.5 mm onto the next segment pair; the
+    spring is handed over on the cone, so the friction stays mu N through the crossing (a new spring at
+    zero elongation would hold no force until it has stretched again)."""
+    mu, N = 0.5, 5e-3
+    system, c, normal, friction, press, tether, dofs = pressed_pair(mu, N)
+    terms = [normal, friction, press, tether]
+    x = settle(system, c, normal, friction, press, tether)
+    x_start = tether.anchor[0]
+    keys = set()
+    for dX in np.linspace(0.0, 0.6e-3, 61)[1:]:
+        tether.anchor[0] = x_start + dX
+        x = step(system, c, terms, friction, x).x
+        keys |= set(friction.state)
+        assert tether.force(x)[0] == pytest.approx(mu * N, rel=1e-6)
+        on = [st for st in friction.state.values() if st.N > 0]
+        assert len(on) == 1
+        assert KT * np.linalg.norm(on[0].u0) == pytest.approx(mu * on[0].N, rel=1e-6)
+    a_segments = {k[0] for k in keys}
+    assert len(a_segments) == 2  # the contact did move on to the next segment of A
+
+
 @pytest.mark.slow
 def test_load_unload_cycle_dissipates_the_coulomb_prediction():
     mu, N = 0.4, 5e-3

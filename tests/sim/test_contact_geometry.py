@@ -133,3 +133,47 @@ def test_contact_term_derivatives_and_third_law():
         xm[i] -= h
         fd = (friction.gradient(xp) - friction.gradient(xm)) / (2 * h)
         np.testing.assert_allclose(fd, Hf[:, i], rtol=1e-3, atol=1e-4 * np.abs(Hf).max())
+
+
+def corner_pair(e):
+    """A V-shaped rod (node at the origin) and a straight rod along z through (-0.6 u + e, 0.5 u).
+
+    The pair (right arm, straight rod) has its closest point at the corner node for e < 0 (the left arm
+    reaches the straight rod from its interior, so the duplicate rule drops the pair) and inside the right
+    arm for e > 0; its gap at the node is 0.781 u - 0.8 u < 0, so the rule switches an overlapping pair.
+    """
+    u = 1e-4
+    mat = Material(diameter=0.8 * u)
+    v = np.array([[-1.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 1.2, 0.0]]) * u
+    px = -0.6 * u + e
+    w = np.array([[px, 0.5 * u, -u], [px, 0.5 * u, 0.3 * u], [px, 0.5 * u, 1.3 * u]])
+    return RodSystem([Rod(v, mat), Rod(w, mat)]), u
+
+
+def test_a_pair_counted_during_a_solve_stays_counted_so_the_energy_is_continuous():
+    system, u = corner_pair(0.0)
+    seg = SegmentSet(system, [0.4 * u, 0.4 * u])
+    geo = ContactGeometry(seg)
+    law = CubicPenalty(1.0)
+    normal = NormalContact(geo, law, system.ndof)
+    eps = 1e-9 * u
+    xs = {s: corner_pair(s * eps)[0].x0() for s in (-1, 1)}
+    jump = law.energy(np.hypot(0.6, 0.5) * u - 0.8 * u)
+    # The plain duplicate rule: the energy jumps by the corner pair's penalty across e = 0.
+    assert normal.energy(xs[1]) - normal.energy(xs[-1]) == pytest.approx(jump, rel=1e-3)
+    # Held from e > 0 (counted there), the pair stays counted at e < 0: continuous (the rest changes by
+    # O(eps), 3e-4 of the jump).
+    geo.hold_counted()
+    e_plus = normal.energy(xs[1])
+    assert abs(normal.energy(xs[-1]) - e_plus) < 1e-2 * jump
+    # Held from e < 0: not counted there, counted once e > 0 reaches it, and from then on.
+    geo.hold_counted()
+    e_minus = normal.energy(xs[-1])
+    assert normal.energy(xs[1]) - e_minus == pytest.approx(jump, rel=1e-3)
+    assert abs(normal.energy(xs[-1]) - e_plus) < 1e-2 * jump
+    # The held set is saved and restored with a state.
+    rows = geo.counted_array()
+    geo.release_counted()
+    assert normal.energy(xs[1]) - normal.energy(xs[-1]) == pytest.approx(jump, rel=1e-3)
+    geo.hold_counted(rows)
+    assert abs(normal.energy(xs[-1]) - e_plus) < 1e-2 * jump
