@@ -44,6 +44,8 @@ def _size_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--lx", required=required, metavar="MM", help="cell size along the courses [mm]")
     p.add_argument("--ly", required=required, metavar="MM", help="cell size along the wales [mm]")
     p.add_argument("--l-over-d", default="62.5", metavar="R", help="stitch length over thread diameter (default 62.5)")
+    p.add_argument("--edges", default="64", metavar="N",
+                   help="DER edges per stitch (default 64; a multiple of 4 from 16 to 1024; 128 to check refinement)")
 
 
 def _number(text, option: str, low: float, high: float, allowed: str) -> float:
@@ -59,8 +61,14 @@ def _number(text, option: str, low: float, high: float, allowed: str) -> float:
 
 
 def _cell_kwargs(args) -> dict:
+    from sim.errors import SimInputError
+
     ratio = _number(args.l_over_d, "--l-over-d", 5.0, 1000.0, "5 to 1000")
-    return {"stitch_length": STITCH_LENGTH_MM * 1e-3, "diameter": STITCH_LENGTH_MM * 1e-3 / ratio}
+    edges = _number(getattr(args, "edges", "64"), "--edges", 16, 1024, "a multiple of 4 from 16 to 1024")
+    if edges != int(edges) or int(edges) % 4:
+        raise SimInputError(f"--edges {args.edges!r}: not a multiple of 4; allowed a multiple of 4 from 16 to 1024")
+    return {"stitch_length": STITCH_LENGTH_MM * 1e-3, "diameter": STITCH_LENGTH_MM * 1e-3 / ratio,
+            "n_edges": int(edges)}
 
 
 def _size(args) -> tuple[float, float]:
@@ -138,6 +146,7 @@ def _relax_report(cell, res) -> dict:
         "converged": res.converged,
         "message": res.message,
         "mu": cell.mu,
+        "edges_per_stitch": cell.n_edges,
         "rest": _size_block(cell, cell.lx, cell.ly, *cell.forces()),
         "trajectory": {k: [t[k] for t in traj] for k in traj[0]} if traj else {},
         "braid": _braid_block(cell),
@@ -198,7 +207,7 @@ def _energy(args: argparse.Namespace) -> int:
     fx, fy = cell.forces()
     out = {"lx_mm": lx * 1e3, "ly_mm": ly * 1e3, "energy": _energy_block(cell), "fx_mN": fx * 1e3, "fy_mN": fy * 1e3,
            "newton_iterations": cell.newton_iterations, "max_overlap_over_d": cell.max_overlap() / cell.diameter,
-           "seconds": time.perf_counter() - t0}
+           "edges_per_stitch": cell.n_edges, "seconds": time.perf_counter() - t0}
     e = out["energy"]
     _print(out, args.json, [
         f"frictionless cell {lx * 1e3:.4f} x {ly * 1e3:.4f} mm",

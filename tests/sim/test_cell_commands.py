@@ -32,6 +32,20 @@ def test_bad_size_is_one_line_error_exit_2():
     assert out.stderr.strip().startswith("knitrig: error: --lx 'abc'") and "Traceback" not in out.stderr
     out = knitrig("sim", "relax", "--lx", "3")
     assert out.returncode == 2 and "--ly" in out.stderr
+    out = knitrig("sim", "energy", "--lx", "3", "--ly", "2", "--edges", "66")
+    assert out.returncode == 2 and out.stderr.strip().startswith("knitrig: error: --edges '66': not a multiple of 4")
+
+
+def test_energy_on_a_refined_mesh():
+    runs = {}
+    for edges in ("64", "128"):
+        out = knitrig("sim", "energy", "--lx", f"{0.3 * L_MM}", "--ly", f"{0.2 * L_MM}", "--edges", edges, "--json")
+        assert out.returncode == 0, out.stderr
+        runs[edges] = json.loads(out.stdout)
+    assert runs["128"]["edges_per_stitch"] == 128
+    # a different mesh, the same cell: fx moves by ~1 % (tests/sim/test_cell_refinement.py checks convergence)
+    assert runs["128"]["fx_mN"] != runs["64"]["fx_mN"]
+    assert runs["128"]["fx_mN"] == pytest.approx(runs["64"]["fx_mN"], rel=0.02)
 
 
 @pytest.mark.slow
