@@ -32,36 +32,37 @@ def _serve(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
     _check_bindable(args.host, args.port)
 
+    import signal
+
     import uvicorn
 
     from rig.server.app import LOOPBACK_HOSTS, build_server
 
-    loopback = args.host in LOOPBACK_HOSTS
-    server = build_server(profile, args.out, allowed_hosts=LOOPBACK_HOSTS if loopback else None)
-    url = f"http://{args.host}:{args.port}"
-    if server.owner.error:
-        print(f"knitrig: warning: the rig did not open: {server.owner.error}; serving the runs only",
-              file=sys.stderr)
-    if args.json:
-        print(json.dumps({"url": url, "token": server.token, "profile": profile.name,
-                          "runs_dir": str(server.runs_dir)}), flush=True)
-    else:
-        print(f"knitrig dashboard on {url}  (profile {profile.name}, runs in {server.runs_dir})", flush=True)
-        print(f"token for POST requests: {server.token}", flush=True)
-        print(f"open {url}/#token={server.token} (the page keeps the token and drops it from the address)",
-              flush=True)
-    if not loopback:
-        print(f"knitrig: warning: binding {args.host}: the dashboard is reachable from the network; "
-              f"anyone with the token can move the motors", file=sys.stderr)
-    import signal
-
     def _stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    # uvicorn shuts down on SIGINT/SIGTERM and then re-raises the signal: both end here, so that the
-    # controller thread aborts any run and the devices are released before the process exits
     signal.signal(signal.SIGTERM, _stop)
+    loopback = args.host in LOOPBACK_HOSTS
+    server = build_server(profile, args.out, allowed_hosts=LOOPBACK_HOSTS if loopback else None)
+    # From here on the rig is open: a Ctrl-C or SIGTERM at any moment (even before uvicorn has its own
+    # handlers, while the address is being printed) goes through server.close(), which aborts any run and
+    # releases the devices.  uvicorn shuts down on SIGINT/SIGTERM and then re-raises the signal.
     try:
+        url = f"http://{args.host}:{args.port}"
+        if server.owner.error:
+            print(f"knitrig: warning: the rig did not open: {server.owner.error}; serving the runs only",
+                  file=sys.stderr)
+        if args.json:
+            print(json.dumps({"url": url, "token": server.token, "profile": profile.name,
+                              "runs_dir": str(server.runs_dir)}), flush=True)
+        else:
+            print(f"knitrig dashboard on {url}  (profile {profile.name}, runs in {server.runs_dir})", flush=True)
+            print(f"token for POST requests: {server.token}", flush=True)
+            print(f"open {url}/#token={server.token} (the page keeps the token and drops it from the address)",
+                  flush=True)
+        if not loopback:
+            print(f"knitrig: warning: binding {args.host}: the dashboard is reachable from the network; "
+                  f"anyone with the token can move the motors", file=sys.stderr)
         config = uvicorn.Config(server.app, host=args.host, port=args.port, log_level="warning",
                                 ws="websockets-sansio")
         uvicorn.Server(config).run()

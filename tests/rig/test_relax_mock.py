@@ -17,6 +17,7 @@ import pytest
 from rig.control.protocols import cycle, stretch_to
 from rig.control.relaxation import RelaxPlan, relax, resume, summary
 from rig.control.safety import UntrustedPositionError
+from rig.drivers.force_errors import SensorSaturatedError
 from rig.runs import catalog
 
 N = 50
@@ -234,6 +235,16 @@ def test_resume_after_a_fault_is_a_new_linked_segment_that_replays_nothing(rig, 
                   progress=_inject_at_step(session, 2, lambda: rig.world.faults.inject("saturate", channel="y")))
     assert first.exit_status == "fault"
     rig.world.faults.clear()
+    # A sample the amplifier sent before the fault was cleared may still be waiting (on a loaded machine the
+    # emulator's stream runs a few samples behind); the operator resumes once the reading is back, so does
+    # the test.
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            rig.force_sensor.read()
+            break
+        except SensorSaturatedError:
+            assert time.monotonic() < deadline, "the force reading stayed saturated after the fault was cleared"
     here = rig.world.spacing()
     second = resume(session, RelaxPlan(start=(0.215, 0.195), max_step=5e-3))
     assert second.converged, second.reason
