@@ -405,6 +405,10 @@ class JerseyCell:
         """The contacts of the present state (points, normals, normal and tangential forces, overlaps)."""
         return self.friction.contacts(self.x)
 
+    def rows_touch(self) -> bool:
+        """Whether the yarn touches the rows above or below it (the fabric holds together)."""
+        return any(c.key[2][1] != 0 for c in self.contacts())
+
     def max_overlap(self) -> float:
         """Largest thread overlap [m]."""
         return self.normal.max_overlap(self.x)

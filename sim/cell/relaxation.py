@@ -104,6 +104,13 @@ def relax(cell: JerseyCell, lam: float | None = None, f_threshold: float = 2e-4,
             res.ly.append(cell.ly)
             res.fx.append(fx)
             res.fy.append(fy)
+        if not cell.rows_touch():
+            # No force between the rows is left, so f vanishes, but this is no rest state of a fabric: the
+            # loops have slipped out of each other (seen at mu = 0.3 from 0.20 l x 0.35 l: lx ran to 1.0 l).
+            res.message = (f"the rows came apart at lx = {cell.lx * 1e3:.4f} mm, ly = {cell.ly * 1e3:.4f} mm: no "
+                           "contact between the rows is left (the loops slipped out of each other, the fabric "
+                           "unravelled); start from a cell less stretched along y")
+            break
         if np.hypot(fx, fy) < f_threshold:
             res.converged = True
             break

@@ -96,3 +96,17 @@ def test_centrelines_fold_the_yarn_into_the_cell(frictionless):
     # Unfolded, the pieces are the yarn again: same total length once the jumps across the boundary are cut.
     inside = sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in pieces)
     assert inside <= L * (1 + 1e-3)
+
+
+def test_a_cell_whose_rows_came_apart_is_no_rest_state(tmp_path):
+    """With the rows apart f vanishes, but that is an unravelled fabric, not a rest state: relax says so."""
+    from sim.cell.relaxation import relax
+
+    cell = JerseyCell(0.30 * 9.7e-3, 0.20 * 9.7e-3, mu=0.5)
+    assert cell.rows_touch()
+    # Move the image rows away without solving (what a fabric whose loops slipped out ends like).
+    cell._apply_size(cell.lx, 3.0 * cell.ly)
+    assert not cell.rows_touch()
+    res = relax(cell)
+    assert not res.converged
+    assert res.message.startswith("the rows came apart at lx = 2.9100 mm, ly = 5.8200 mm")
