@@ -15,8 +15,6 @@ RESULTS.md (only when all three resolutions ran).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -27,12 +25,6 @@ L = 9.7e-3
 SECTION = "## Jersey cell under mesh refinement (benchmarks/cell_refinement.py)"
 START = "<!-- cell_refinement:start -->"
 END = "<!-- cell_refinement:end -->"
-
-
-def machine() -> str:
-    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-            f"load average {load}")
 
 
 def energy_case(n: int) -> dict:
@@ -68,7 +60,7 @@ def rest_case(n: int, terminal: bool) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from results_file import write_section
+    from results_file import machine, write_section
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--edges", default="64,128,256", help="edges per stitch, comma-separated")

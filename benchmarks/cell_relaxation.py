@@ -11,8 +11,6 @@ Run: ``/work/venv/bin/python benchmarks/cell_relaxation.py``; it rewrites its se
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,15 +21,9 @@ START = "<!-- cell_relaxation:start -->"
 END = "<!-- cell_relaxation:end -->"
 
 
-def machine() -> str:
-    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-            f"load average {load} (the machine is shared)")
-
-
 def main() -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from results_file import write_section
+    from results_file import machine, write_section
 
     from sim.cell.cell import JerseyCell
     from sim.cell.relaxation import energy_point, relax
@@ -53,7 +45,8 @@ def main() -> int:
     lines = [
         SECTION,
         "",
-        f"Command: `/work/venv/bin/python benchmarks/cell_relaxation.py`; machine: {machine()}; "
+        f"Command: `/work/venv/bin/python benchmarks/cell_relaxation.py`; "
+        f"machine: {machine()} (the machine is shared); "
         f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
         "| case | wall time [s] | target [s] | increments | Newton iterations | result |",

@@ -1,15 +1,25 @@
 """Write one benchmark's section into benchmarks/RESULTS.md, replacing its earlier version.
 
-A section runs from its ``begin`` line to its ``end`` marker; a new one goes above the file's
+Also :func:`machine`, the line that says where a benchmark ran.  A section runs from its ``begin`` line
+to its ``end`` marker; a new one goes above the file's
 ``<!-- sections ... -->`` marker.  Benchmarks are run as scripts, so they import this as ``results_file``.
 """
 
 from __future__ import annotations
 
+import os
+import platform
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 MARKER = "<!-- sections: each benchmark adds its section above this line -->"
+
+
+def machine() -> str:
+    """Host, architecture, CPU count, Python and the load average now (the machine is shared)."""
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"load average {load}")
 
 
 def write_section(section: str, begin: str, end: str, path: Path = RESULTS) -> None:
