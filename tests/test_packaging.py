@@ -58,7 +58,17 @@ def test_compiled_kernels_cache_outside_the_installed_package(tmp_path: Path) ->
     before = {p for p in package.rglob("*") if p.suffix in {".nbi", ".nbc"}}
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["KNITRIG_CACHE"] = str(tmp_path)
-    code = ("from knitrig.sim.kernel_warmup import warm_up; warm_up(); import knitrig.sim, pathlib; "
+    # Every kernel module imported (each defines its kernels through cache_location.cached_njit), one small
+    # kernel compiled: numba writes its cache where config.CACHE_DIR points when the kernel is first compiled,
+    # and the test below holds every kernel to cached_njit, so one kernel stands for all (compiling all of them
+    # cold took 30-55 s of the suite).
+    modules = sorted("knitrig." + ".".join(p.relative_to(ROOT).with_suffix("").parts) for p in package.rglob("*.py")
+                     if p.name != "cache_location.py" and "cached_njit" in p.read_text(encoding="utf-8"))
+    assert len(modules) >= 9, modules  # geometry, pair_kernels, batch_terms and the six of sim.der
+    code = ("import importlib, pathlib, numpy as np, knitrig.sim; "
+            f"[importlib.import_module(m) for m in {modules!r}]; "
+            "from knitrig.sim.der.reduction import merge_sorted; "
+            "merge_sorted(np.array([0, 2], dtype=np.int64), np.ones(2), np.array([1], dtype=np.int64), np.ones(1)); "
             "print(pathlib.Path(knitrig.sim.__file__).parent)")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900,
                          check=True)
@@ -66,3 +76,14 @@ def test_compiled_kernels_cache_outside_the_installed_package(tmp_path: Path) ->
     written = {p for p in installed.rglob("*") if p.suffix in {".nbi", ".nbc"}} - before
     assert not written, f"numba wrote {len(written)} cache files into the package, e.g. {sorted(written)[0]}"
     assert list((tmp_path / "numba").rglob("*.nbi")), "the kernels' cache is not in $KNITRIG_CACHE/numba"
+
+
+def test_every_numba_kernel_is_defined_through_the_cached_njit_of_cache_location() -> None:
+    """A kernel compiled by a bare ``numba.njit(cache=True)`` would write its cache beside the sources."""
+    import re
+
+    bare = re.compile(r"numba\.(njit|jit|vectorize|guvectorize|cfunc)\b|from numba import")
+    sources = [p for folder in ("sim", "analysis", "rig") for p in (ROOT / folder).rglob("*.py")]
+    offenders = [f"{p.relative_to(ROOT)}:{i}" for p in sources if p.name != "cache_location.py"
+                 for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1) if bare.search(line)]
+    assert not offenders, f"numba used directly (use knitrig.sim.cache_location.cached_njit): {offenders}"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
@@ -15,6 +17,8 @@ from knitrig.sim.sweeps.spec import SweepSpec
 from knitrig.sim.sweeps.store import SweepStore
 from knitrig.sim.sweeps.task_progress import TOPIC
 from knitrig.sim.sweeps.tasks import TaskOutcome, execute_task
+
+CLOSE_TIMEOUT = 30.0  # [s] for the client and for the cluster to close (each); normally well under a second
 
 
 @dataclass
@@ -52,14 +56,35 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # A Ctrl-C at the terminal reaches the whole process group: worker processes that took it died under
+    # their nannies, and closing the cluster then waited out the nannies' timeouts at exit (10 s on a quiet
+    # machine, over a minute under load).  Started with SIGINT ignored (an ignored signal stays ignored in a
+    # child, across exec), the workers leave the interrupt to this process, which shuts them down.
+    ignoring = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    finally:
+        if ignoring:
+            signal.signal(signal.SIGINT, previous)
     client = Client(cluster)
     try:
         yield client
     finally:
-        client.close()
-        cluster.close()
+        shut_down(client, cluster)
+
+
+def shut_down(client, cluster) -> None:
+    """Close the client and its LocalCluster, a second Ctrl-C notwithstanding (bounded by the timeouts)."""
+    ignoring = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
+    try:
+        client.close(timeout=CLOSE_TIMEOUT)
+        cluster.close(timeout=CLOSE_TIMEOUT)
+    finally:
+        if ignoring:
+            signal.signal(signal.SIGINT, previous)
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,

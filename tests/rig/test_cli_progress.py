@@ -13,7 +13,11 @@ import pytest
 
 @pytest.mark.slow
 def test_status_on_the_default_mock_cold_says_it_builds_the_simulated_fabric(tmp_path: Path) -> None:
-    env = {**os.environ, "KNITRIG_CACHE": str(tmp_path / "cache")}  # cold: no relaxed cell cached yet
+    from knitrig.sim.cache_location import kernel_cache_dir
+
+    # cold: no relaxed cell cached yet; the compiled kernels come from the suite's own numba cache (what is
+    # claimed here is the cell's build and its cache, and compiling every kernel again cost 30-50 s)
+    env = {**os.environ, "KNITRIG_CACHE": str(tmp_path / "cache"), "NUMBA_CACHE_DIR": str(kernel_cache_dir())}
     out = subprocess.run([sys.executable, "-m", "knitrig.rig.cli.main", "status", "--json"], capture_output=True,
                          text=True, timeout=900, env=env, cwd=tmp_path)
     assert out.returncode == 0, out.stderr

@@ -99,8 +99,12 @@ def test_interrupted_sweep_resumes_with_the_same_command(tmp_path: Path) -> None
             if done_before >= 2:
                 break
     assert done_before >= 2, "the sweep never stored two tasks"
-    os.killpg(proc.pid, signal.SIGINT)
-    proc.communicate(timeout=60)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C at a terminal: the client and its worker processes
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    # the workers leave the interrupt to the client, which shuts them down (when they took it themselves they
+    # died under their nannies, and the close waited out the nannies' timeouts: over a minute under load)
+    assert "died unexpectedly" not in err and "Traceback" not in err, err
     stored = len(read_sweep(out)["tasks"])
     assert stored < 30, "the sweep finished before it could be interrupted; make it longer"
     again = subprocess.run([*cmd, "--json"], capture_output=True, text=True, timeout=1200)
