@@ -1,0 +1,87 @@
+"""Measurement: how far the end of the stick-slip relaxation to T_num(0.5) moves under perturbations of round-off
+size, at 64 and 128 edges per stitch: the scatter against which a mesh shift of T_num can be resolved.
+
+T_num(0.5) is relaxed by the paper's protocol (``relax``, default gain) from (0.22 l (1 + eps), 0.33 l), for a few
+``eps`` of 1e-9 and below (a start 1e-11 m away: nothing a bench or the model could tell apart; what it changes
+is the round-off along the way, as a different CPU's vector code does).  Each run builds its cell fresh (its
+own cache entry) and relaxes it.  Reported: every T_num, the mean and the largest distance from it per mesh,
+and the distance between the two meshes' means.
+
+Run: ``python benchmarks/terminal_scatter.py [--runs64 5] [--runs128 3]``; rewrites its section of RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+L = 9.7e-3
+BEGIN = "## T_num(0.5) under round-off-size perturbations of the start (benchmarks/terminal_scatter.py)"
+END = "<!-- terminal_scatter:end -->"
+
+
+def terminal(eps: float, edges: int) -> tuple[float, float, float, bool]:
+    """(lx/l, ly/l, wall [s], converged) of the relaxation from the perturbed start."""
+    from knitrig.sim.cell.cell import JerseyCell
+    from knitrig.sim.cell.relaxation import relax
+
+    t0 = time.perf_counter()
+    cell = JerseyCell.at_size(0.22 * L * (1.0 + eps), 0.33 * L, mu=0.5, n_edges=edges)
+    res = relax(cell)
+    return cell.lx / L, cell.ly / L, time.perf_counter() - t0, res.converged
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs64", type=int, default=5)
+    ap.add_argument("--runs128", type=int, default=3)
+    args = ap.parse_args()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from results_file import cpu_model, machine, write_section
+
+    epsilons = [0.0, 1e-9, -1e-9, 2e-9, -2e-9, 3e-9, -3e-9]
+    load_before = os.getloadavg()
+    rows, means, spreads = [], {}, {}
+    for edges, n in ((64, args.runs64), (128, args.runs128)):
+        pts = []
+        for eps in epsilons[:n]:
+            lx, ly, wall, ok = terminal(eps, edges)
+            pts.append((lx, ly))
+            rows.append(f"| {edges} | {eps:+.0e} | ({lx:.4f} l, {ly:.4f} l) | {ok} | {wall:.1f} |")
+            print(rows[-1], flush=True)
+        p = np.array(pts)
+        means[edges] = p.mean(axis=0)
+        spreads[edges] = float(np.hypot(*(p - means[edges]).T).max())
+    gap = float(np.hypot(*(means[64] - means[128])))
+    load = lambda v: ", ".join(f"{x:.1f}" for x in v)  # noqa: E731
+    summary = [f"| {e} edges | mean ({means[e][0]:.4f} l, {means[e][1]:.4f} l) | largest distance from the mean "
+               f"{spreads[e]:.4f} l |" for e in (64, 128)]
+    section = "\n".join([
+        BEGIN, "",
+        f"Command: `python benchmarks/terminal_scatter.py --runs64 {args.runs64} --runs128 {args.runs128}`; CPU: "
+        f"{cpu_model()}; machine: {machine()}; load average before {load(load_before)}; run "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; mu = 0.5, rest when f < 0.2 mN.",
+        "",
+        "| edges per stitch | eps | T_num(0.5) | converged | wall [s] |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+        "| mesh | mean | scatter |",
+        "|---|---|---|",
+        *summary,
+        "",
+        f"Between the meshes' means: {gap:.4f} l.  The model's T(0.5) is (0.2553 l, 0.3118 l): the 128-edge mean "
+        f"is {float(np.hypot(*(means[128] - (0.2553, 0.3118)))):.4f} l from it.",
+        END,
+    ])
+    write_section(section, BEGIN, END)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
