@@ -179,3 +179,50 @@ def _distance_at_o_prime(cell, groups, t_bar, p0, p1) -> float:
             dist = float(closest_distances(rep, rep, q0, q1).min())
             best = dist if not np.isfinite(best) else max(best, dist)
     return best
+
+
+def tan_theta_at_contact_points(cell) -> float:
+    """tan(theta) of the left braid from the paper's definition, t_bar ~ t1(s1) + t2(s2) at the contact points.
+
+    Each thread's tangent is taken at the contact point (interpolated between the vertex tangents, so it is
+    continuous along the yarn) and weighted by the normal force: a second measure beside :func:`braid_of`, which
+    reads t_bar from the chords of the segments in contact (each pair counted once) and leans off the tangents
+    where segments are long (64 edges per stitch: 0.722 against 0.772 at T_num(0.5)).
+
+    Parameters
+    ----------
+    cell : JerseyCell
+        A state with contacts between the rows.
+
+    Returns
+    -------
+    float
+        tan(theta) = t_bar_x / t_bar_y (dimensionless).
+    """
+    seg = cell.geometry.segments
+    p0, p1 = seg.endpoints(cell.x)
+    apex_x = float(cell.yarn()[0, 0])
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    def tangent(i: int, q: np.ndarray) -> np.ndarray:
+        d = p1[i] - p0[i]
+        u = float(np.clip((q - p0[i]) @ d / (d @ d), 0.0, 1.0))
+        ta = unit(unit(p1[i - 1] - p0[i - 1]) + unit(d))
+        tb = unit(unit(d) + unit(p1[i + 1] - p0[i + 1]))
+        t = unit((1 - u) * ta + u * tb)
+        return t if t[1] >= 0 else -t
+
+    t_sum = np.zeros(3)
+    for rec in cell.contacts():
+        a, b, shift = rec.key
+        if shift[1] == 0:
+            continue
+        sv = cell.geometry.shift_vector(shift)
+        pa, pb = rec.point_a, rec.point_b - sv
+        (s1, q1), (s2, q2) = ((a, pa), (b, pb)) if shift[1] > 0 else ((b, pb), (a, pa))
+        if (q1[0] - apex_x + 0.5 * cell.lx) % cell.lx - 0.5 * cell.lx >= 0:
+            continue  # the right braid (the mirror image)
+        t_sum += rec.normal_force * (tangent(s1, q1) + tangent(s2, q2))
+    return float(t_sum[0] / t_sum[1])

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from knitrig.sim.cell.braid import braid_of
+from knitrig.sim.cell.braid import braid_of, tan_theta_at_contact_points
 from knitrig.sim.cell.cache import relaxed_cell
 from knitrig.sim.cell.cell import JerseyCell
 from knitrig.sim.cell.relaxation import relax
@@ -94,40 +94,6 @@ def _distance_to_curve(px: float, py: float) -> float:
     dx, dy = bx - ax, by - ay
     u = np.clip(((px - ax) * dx + (py - ay) * dy) / np.maximum(dx * dx + dy * dy, 1e-30), 0.0, 1.0)
     return float(np.hypot(ax + u * dx - px, ay + u * dy - py).min())
-
-
-def _tan_theta_at_contact_points(cell) -> float:
-    """tan(theta) of the left braid from the paper's definition, t_bar ~ t1(s1) + t2(s2) at the contact points,
-    with each thread's tangent taken at the contact point (interpolated between the vertex tangents, so it is
-    continuous along the yarn) and weighted by the normal force: an independent measure of what braid_of
-    reads from the chords of the segments in contact (each pair counted once)."""
-    seg = cell.geometry.segments
-    p0, p1 = seg.endpoints(cell.x)
-    apex_x = float(cell.yarn()[0, 0])
-
-    def unit(v):
-        return v / np.linalg.norm(v)
-
-    def tangent(i: int, q: np.ndarray) -> np.ndarray:
-        d = p1[i] - p0[i]
-        u = float(np.clip((q - p0[i]) @ d / (d @ d), 0.0, 1.0))
-        ta = unit(unit(p1[i - 1] - p0[i - 1]) + unit(d))
-        tb = unit(unit(d) + unit(p1[i + 1] - p0[i + 1]))
-        t = unit((1 - u) * ta + u * tb)
-        return t if t[1] >= 0 else -t
-
-    t_sum = np.zeros(3)
-    for rec in cell.contacts():
-        a, b, shift = rec.key
-        if shift[1] == 0:
-            continue
-        sv = cell.geometry.shift_vector(shift)
-        pa, pb = rec.point_a, rec.point_b - sv
-        (s1, q1), (s2, q2) = ((a, pa), (b, pb)) if shift[1] > 0 else ((b, pb), (a, pa))
-        if (q1[0] - apex_x + 0.5 * cell.lx) % cell.lx - 0.5 * cell.lx >= 0:
-            continue  # the right braid (the mirror image)
-        t_sum += rec.normal_force * (tangent(s1, q1) + tangent(s2, q2))
-    return float(t_sum[0] / t_sum[1])
 
 
 def test_relaxation_reaches_a_rest_state_held_by_friction(rest):
@@ -251,7 +217,10 @@ def test_friction_is_mobilised_at_rest_states_reached_by_the_protocol(rest, term
     """Eq. 6 assumes f_t = mu f_n at both contact points; the protocol never turns the cell size back, so the
     springs stay on the Coulomb cone down to rest.  With the shared hand-over a contact spread over two segment
     pairs keeps its force on the cone at 64 edges too (measured 0.492-0.499 at both rest states; 0.45 before
-    the hand-over was shared): within 2 % of mu, and never outside the cone."""
+    the hand-over was shared): within 2 % of mu, and never outside the cone.  For T_num this holds for the
+    fixture's draw, the ensemble's most frequent end point: over seven starts 1e-9 apart two T_num rested inside
+    the cone (0.446/0.426, 0.472/0.486; benchmarks/terminal_scatter.py), so a new CPU's round-off can fail it
+    without a change in the physics (README "The ensemble")."""
     for cell in (rest[0], terminal_rest):
         b = braid_of(cell)
         for ratio in (b.ratio_alpha, b.ratio_beta):
@@ -325,7 +294,7 @@ def test_a_rest_state_lies_left_of_the_models_t_within_the_exact_cone(far_termin
     assert far.lx / L < t7.lx_over_l - T_CLAIM
     assert far.lx / L > exact.lx_over_l and far.ly / L < exact.ly_over_l
     phi, _ = paper_angles(b.phi_alpha, b.phi_beta, b.psi_alpha, b.psi_beta)
-    assert tan_theta_max(0.5) < _tan_theta_at_contact_points(far) < tan_theta_max(0.5, phi, exact=True)
+    assert tan_theta_max(0.5) < tan_theta_at_contact_points(far) < tan_theta_max(0.5, phi, exact=True)
 
 
 def test_terminal_point_converges_under_refinement(terminal_rest, fine_terminal_rest):
@@ -356,8 +325,10 @@ def test_one_pair_of_relaxations_resolves_the_refinement_to_a_fifth_of_the_claim
 def test_braid_inclination_at_the_contact_points_converges_under_refinement(terminal_rest, fine_terminal_rest):
     """tan(theta) at T_num(0.5) read from the threads' tangents at the contact points (the paper's definition of
     t_bar) is the same to 2 % at 64 and 128 edges per stitch: a mesh-resolved braid.  The elastica's own slope
-    d(tan theta)/d(lx) along the curve near T (~4 per l) turns the 0.002 l that T_num moves into < 1 %."""
-    coarse, fine = _tan_theta_at_contact_points(terminal_rest), _tan_theta_at_contact_points(fine_terminal_rest)
+    d(tan theta)/d(lx) along the curve near T (~4 per l) turns the 0.002 l that T_num moves into < 1 %.  Over
+    the ensemble of benchmarks/terminal_scatter.py the means are 0.2 % apart (0.768, 0.769) and single runs span
+    0.743-0.780: this pair of draws holds it, another pair can miss by up to 5 % (README "The ensemble")."""
+    coarse, fine = tan_theta_at_contact_points(terminal_rest), tan_theta_at_contact_points(fine_terminal_rest)
     assert coarse == pytest.approx(fine, rel=0.02)
     # the chord measure of braid_of agrees with it where the segments are short (128 edges: 0.49 d)
     assert braid_of(fine_terminal_rest).tan_theta == pytest.approx(fine, rel=0.02)
