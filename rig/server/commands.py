@@ -23,6 +23,7 @@ import math
 import queue
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -283,6 +284,11 @@ class RigOwner:
         self._relax_future: concurrent.futures.Future | None = None
         self._queue: queue.PriorityQueue[_Command] = queue.PriorityQueue()
         self._seq = itertools.count(1)
+        # Status snapshots are ordered by this count within one server (the page drops an older one that
+        # arrives late); a clock step would reorder them by t_unix.  server_id tells one server's count from
+        # the next one's after a restart.
+        self._status_seq = itertools.count(1)
+        self.server_id = uuid.uuid4().hex[:12]
         self._lock = threading.RLock()
         self._stopping = threading.Event()
         self._ready = threading.Event()
@@ -373,6 +379,8 @@ class RigOwner:
                 "busy": self.busy,
             },
             "t_unix": time.time(),
+            "server_id": self.server_id,
+            "status_seq": next(self._status_seq),
         }
 
     def relax(self, start_mm: tuple[float, float] | None, f_min_mN: float | None,

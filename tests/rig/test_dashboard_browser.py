@@ -148,12 +148,13 @@ def test_the_buttons_follow_the_state_and_an_older_status_is_ignored(dashboard):
             const out = {idle: controls()};
             setState('running', 1);  // as a sample or a transition sets it
             out.running = controls();
+            // older by the server's count, though its clock reads later (a clock stepped back since): dropped
             const old = structuredClone(window.knitrig.status);
-            old.t_unix -= 10; old.controller.state = 'idle'; old.controller.busy = false;
+            old.status_seq -= 1; old.t_unix += 3600; old.controller.state = 'idle'; old.controller.busy = false;
             applyStatus(old);
             out.after_older = controls();
             const newer = structuredClone(window.knitrig.status);
-            newer.t_unix += 10; newer.controller.state = 'idle'; newer.controller.busy = false;
+            newer.status_seq += 1; newer.t_unix -= 3600; newer.controller.state = 'idle'; newer.controller.busy = false;
             applyStatus(newer);
             out.after_newer = controls();
             return out;

@@ -70,6 +70,14 @@ def test_status_says_why_the_rig_is_missing(served):
     assert body["force"]["f_min_mN"] == 8.0
 
 
+def test_status_snapshots_are_numbered_by_the_server_not_by_its_clock(served):
+    """The page orders status snapshots by (server_id, status_seq); t_unix is only for another server's."""
+    client, server = served
+    first, second = (client.get("/api/status").json() for _ in range(2))
+    assert first["server_id"] == second["server_id"] == server.owner.server_id
+    assert second["status_seq"] > first["status_seq"]
+
+
 def test_runs_listed_newest_first_with_download_links(served):
     client, _ = served
     runs = client.get("/api/runs").json()["runs"]

@@ -70,10 +70,17 @@ function setText(id, v) { const el = $(id); if (el.textContent !== v) el.textCon
 // The states in which no protocol is armed or running (rig/server/commands.py SETUP_STATES).
 const SETUP_STATES = new Set(["idle", "done", "aborted", "fault"]);
 
+// One server numbers its snapshots (status_seq); the wall clock (t_unix) can step, so it orders only snapshots
+// of different servers (after a restart the count starts again).
+function olderThan(s, current) {
+  if (s.server_id !== undefined && s.server_id === current.server_id) return s.status_seq < current.status_seq;
+  return s.t_unix < current.t_unix;
+}
+
 function applyStatus(s) {
   // Responses can arrive out of order (the 2 s poll and a command's refresh in flight together, a loaded
   // host): an older snapshot must not undo a newer one, or the buttons would lag the state for a poll.
-  if (ui.status && s.t_unix < ui.status.t_unix) return;
+  if (ui.status && olderThan(s, ui.status)) return;
   ui.status = s;
   const rig = s.rig, c = s.controller;
   setText("profile", "profile " + rig.profile + (rig.connected ? "" : " (not connected)"));
