@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -50,7 +51,8 @@ class BaselineChild:
         self.tree = Path(tree).resolve()
         self.commit = commit_of(self.tree)
         env = dict(os.environ)
-        env["PYTHONPATH"] = str(shim(self.tree))
+        self._shim = shim(self.tree)
+        env["PYTHONPATH"] = str(self._shim)
         env.pop("KNITRIG_KERNELS", None)
         self.proc = subprocess.Popen([sys.executable, str(script), "--serve"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, env=env, cwd=tempfile.gettempdir())
@@ -69,6 +71,7 @@ class BaselineChild:
         if self.proc.stdin is not None:
             self.proc.stdin.close()
         self.proc.wait(timeout=60)
+        shutil.rmtree(self._shim, ignore_errors=True)  # symlinks only: the tree they point to stays
 
 
 def serve(handler: Callable[[dict], dict]) -> int:

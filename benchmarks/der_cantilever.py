@@ -200,18 +200,14 @@ def ensure_peer_env() -> Path | None:
 
 
 def machine() -> str:
-    model = platform.processor() or "unknown"
-    try:
-        text = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-        m = re.search(r"Model name:\s*(.+)", text)
-        model = m.group(1).strip() if m else model
-    except OSError:
-        pass
+    """CPU model, cores, Python, numpy and scipy versions, load average now."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     import numpy
     import scipy
+    from results_file import cpu_model
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
+    return (f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
             f"scipy {scipy.__version__}; load average at the start {load:.1f}")
 
 
@@ -275,8 +271,6 @@ def main() -> int:
 
         return serve(lambda req: timed_solve(int(req["edges"])))
 
-    from results_file import cpu_model
-
     from knitrig.sim.der.elastica import cantilever_tip
 
     drop, pullin = cantilever_tip(LOAD)
@@ -330,7 +324,7 @@ def main() -> int:
         "## DER cantilever (sim.der): static Newton vs PyElastica",
         "",
         f"Command: `{command}`" + ("" if args.no_peer else " (about 15 minutes, nearly all of it PyElastica)") + ".",
-        f"Machine: {mach} (CPU model from `results_file.cpu_model()`: {cpu_model()}; load averages 1/5/15 min at "
+        f"Machine: {mach} (load averages 1/5/15 min at "
         f"the start {', '.join(f'{v:.1f}' for v in load0)}, after the DER runs "
         f"{', '.join(f'{v:.1f}' for v in load1)}).  Peer: {peer_note}, in `benchmarks/_peer_env`.",
         "",
