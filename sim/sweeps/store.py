@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import time
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,27 @@ from knitrig.sim.sweeps.spec import SweepSpec
 
 COMPLETE = "complete"
 """Attribute of a task's group written after all its datasets: the task is finished."""
+LOCK_WAIT_S = 30.0
+"""How long an open waits for another process's HDF5 file lock [s] (a reader holds it for milliseconds)."""
+
+
+def open_h5(path: str | Path, mode: str, wait: float = LOCK_WAIT_S) -> h5py.File:
+    """``h5py.File(path, mode)``, waiting while another process holds the file's lock.
+
+    HDF5 locks the file while it is open: a reader in another process (``read_sweep`` from a progress
+    display, a test polling the file) makes the writer's open fail with ``BlockingIOError`` (errno 11), and an
+    unguarded writer then ended the sweep (seen in CI: a result arrived while the file was being read).
+    """
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            return h5py.File(path, mode)
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                raise BlockingIOError(f"{path}: another process has held this HDF5 file open for over {wait:.0f} s "
+                                      "(a reader of the sweep's results?); close it and run the same command again "
+                                      "to resume") from None
+            time.sleep(0.02)
 
 
 def software_version() -> str:
@@ -53,7 +75,7 @@ class SweepStore:
     def _create(self) -> None:
         if not self.path.parent.exists():
             raise SimInputError(f"--out {self.path}: folder {self.path.parent} does not exist; create it first")
-        with h5py.File(self.path, "w") as f:
+        with open_h5(self.path, "w") as f:
             f.attrs["kind"] = self.spec.kind
             f.attrs["inputs"] = json.dumps(self.spec.inputs, sort_keys=True, default=float)
             f.attrs["fingerprint"] = self.spec.fingerprint()
@@ -66,7 +88,7 @@ class SweepStore:
 
     def _check_same_sweep(self) -> None:
         try:
-            with h5py.File(self.path, "r") as f:
+            with open_h5(self.path, "r") as f:
                 kind, fp = str(f.attrs.get("kind", "")), str(f.attrs.get("fingerprint", ""))
                 old_inputs = str(f.attrs.get("inputs", "{}"))
         except OSError as exc:
@@ -79,21 +101,21 @@ class SweepStore:
 
     def done_keys(self) -> set[str]:
         """Keys of the finished tasks: those whose group carries the completion mark."""
-        with h5py.File(self.path, "r") as f:
+        with open_h5(self.path, "r") as f:
             return set(finished_tasks(f))
 
     def partial_keys(self) -> set[str]:
         """Keys of task groups left without their completion mark (a write that was interrupted)."""
-        with h5py.File(self.path, "r") as f:
+        with open_h5(self.path, "r") as f:
             return set(f["tasks"].keys()) - set(finished_tasks(f))
 
     def failed_keys(self) -> set[str]:
-        with h5py.File(self.path, "r") as f:
+        with open_h5(self.path, "r") as f:
             return set(f["failed"].keys())
 
     def write_result(self, key: str, params: dict[str, Any], result: dict[str, Any], seconds: float,
                      worker: str) -> None:
-        with h5py.File(self.path, "a") as f:
+        with open_h5(self.path, "a") as f:
             if key in f["failed"]:
                 del f["failed"][key]
             if key in f["tasks"]:
@@ -118,7 +140,7 @@ class SweepStore:
 
     def write_failure(self, key: str, params: dict[str, Any], error: str, traceback: str, seconds: float,
                       worker: str) -> None:
-        with h5py.File(self.path, "a") as f:
+        with open_h5(self.path, "a") as f:
             if key in f["failed"]:
                 del f["failed"][key]
             g = f["failed"].create_group(key)
@@ -142,7 +164,7 @@ def read_sweep(path: str | Path) -> dict[str, Any]:
     """Read a whole results file into plain Python: ``{"kind", "inputs", "tasks": {key: {...}}, "failed": {...},
     "partial": [keys]}``; a task whose write was interrupted is listed under ``partial``, not ``tasks``."""
     out: dict[str, Any] = {"tasks": {}, "failed": {}}
-    with h5py.File(path, "r") as f:
+    with open_h5(path, "r") as f:
         out["kind"] = str(f.attrs["kind"])
         out["inputs"] = json.loads(f.attrs["inputs"])
         out["software_version"] = str(f.attrs["software_version"])

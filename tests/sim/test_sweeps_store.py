@@ -128,3 +128,35 @@ def test_resume_reruns_a_task_whose_write_was_killed(tmp_path: Path) -> None:
     # the rerun stored the real result over the partial one (the elastica tip drop at PL^2/EI = 1 is 0.3017 L)
     assert data["tasks"][KEY]["tip_drop_over_L"] == pytest.approx(0.3017, abs=5e-3)
     assert "shape" not in data["tasks"][KEY]
+
+
+READER = textwrap.dedent("""
+    import sys, time
+    import h5py
+    f = h5py.File(sys.argv[1], "r")
+    print("open", flush=True)
+    time.sleep(float(sys.argv[2]))
+    print(time.monotonic(), flush=True)  # the system-wide monotonic clock, read just before the lock goes
+    f.close()
+    time.sleep(30)  # stays alive: the writer must not need the process gone, only the file closed
+""")
+
+
+def test_a_result_waits_for_a_reader_in_another_process_instead_of_ending_the_sweep(tmp_path: Path) -> None:
+    """HDF5 locks an open file: a result written while another process reads the file (CI: the interrupted-sweep
+    test's poll) failed with BlockingIOError and ended the sweep; the store waits for the lock instead."""
+    path = tmp_path / "s.h5"
+    store = SweepStore(path, _spec())
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(path), "1.0"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "open"
+        with pytest.raises(BlockingIOError):  # the lock is real: a plain open fails while the reader holds it
+            h5py.File(path, "a")
+        store.write_result(KEY, {"load": 1.0, "edges": 20}, {"tip_drop_over_L": 0.3017}, 1.5, "w0")
+        written = time.monotonic()
+        closing = float(reader.stdout.readline())
+        assert written > closing  # the write went through only once the reader let go of the file
+    finally:
+        reader.kill()
+        reader.wait(timeout=60)
+    assert read_sweep(path)["tasks"][KEY]["tip_drop_over_L"] == pytest.approx(0.3017)
