@@ -200,8 +200,7 @@ def ensure_peer_env() -> Path | None:
 
 
 def machine() -> str:
-    """CPU model, cores, Python, numpy and scipy versions, load average now."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    """CPU model, cores, Python, numpy and scipy versions, load average now (``main`` put results_file on the path)."""
     import numpy
     import scipy
     from results_file import cpu_model

@@ -1,11 +1,11 @@
 """Measurement: how far the end of the stick-slip relaxation to T_num(0.5) moves under perturbations of round-off
 size, at 64 and 128 edges per stitch: the scatter against which a mesh shift of T_num can be resolved.
 
-T_num(0.5) is relaxed by the paper's protocol (``relax``, default gain) from (0.22 l (1 + eps), 0.33 l), for a few
-``eps`` of 1e-9 and below (a start 1e-11 m away: nothing a bench or the model could tell apart; what it changes
-is the round-off along the way, as a different CPU's vector code does).  Each run builds its cell fresh (its
-own cache entry) and relaxes it.  Reported: every T_num, the mean and the largest distance from it per mesh,
-and the distance between the two meshes' means.
+T_num(0.5) is relaxed by the paper's protocol (``relax``, default gain) from (0.22 l (1 + eps), 0.33 l), for
+``eps`` = 0, +-1e-9, +-2e-9, +-3e-9 (a start some 1e-11 m away: nothing a bench or the model could tell apart;
+what it changes is the round-off along the way, as a different CPU's vector code does).  Each run builds its
+cell fresh (its own cache entry) and relaxes it.  Reported: every T_num, the mean and the largest distance from
+it per mesh, and the distance between the two meshes' means.
 
 Run: ``python benchmarks/terminal_scatter.py [--runs64 5] [--runs128 3]``; rewrites its section of RESULTS.md.
 """

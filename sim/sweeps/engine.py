@@ -60,14 +60,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     # their nannies, and closing the cluster then waited out the nannies' timeouts at exit (10 s on a quiet
     # machine, over a minute under load).  Started with SIGINT ignored (an ignored signal stays ignored in a
     # child, across exec), the workers leave the interrupt to this process, which shuts them down.
-    ignoring = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
-    try:
+    with sigint_ignored():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
-    finally:
-        if ignoring:
-            signal.signal(signal.SIGINT, previous)
     client = Client(cluster)
     try:
         yield client
@@ -77,14 +72,22 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
 
 def shut_down(client, cluster) -> None:
     """Close the client and its LocalCluster, a second Ctrl-C notwithstanding (bounded by the timeouts)."""
-    ignoring = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
-    try:
+    with sigint_ignored():
         client.close(timeout=CLOSE_TIMEOUT)
         cluster.close(timeout=CLOSE_TIMEOUT)
+
+
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored inside the block, the previous handler back after it (only the main thread can set it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
     finally:
-        if ignoring:
-            signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
