@@ -49,8 +49,8 @@ def open_h5(path: str | Path, mode: str, wait: float = LOCK_WAIT_S) -> h5py.File
         except BlockingIOError:
             if time.monotonic() >= deadline:
                 raise BlockingIOError(f"{path}: another process has held this HDF5 file open for over {wait:.0f} s "
-                                      "(a reader of the sweep's results?); close it and run the same command again "
-                                      "to resume") from None
+                                      "(another sweep writing it, or a reader of its results?); close it and run "
+                                      "the same command again to resume") from None
             time.sleep(0.02)
 
 
@@ -91,6 +91,8 @@ class SweepStore:
             with open_h5(self.path, "r") as f:
                 kind, fp = str(f.attrs.get("kind", "")), str(f.attrs.get("fingerprint", ""))
                 old_inputs = str(f.attrs.get("inputs", "{}"))
+        except BlockingIOError:
+            raise  # open_h5's own message: the file is held by another process, not unreadable
         except OSError as exc:
             raise SimInputError(f"--out {self.path}: exists but is not a readable sweep file ({exc}); "
                                 f"give a new file name or remove it") from None
