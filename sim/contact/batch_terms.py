@@ -18,8 +18,8 @@ from knitrig.sim.cache_location import cached_njit
 from knitrig.sim.contact.candidate_arrays import candidate_arrays, excluded_mask
 from knitrig.sim.contact.closest_points import ClosestPoints, closest_distances
 from knitrig.sim.contact.pair_kernels import (
-    closest_points_batch,
-    distance_derivatives_batch,
+    closest_points_gathered,
+    distance_derivatives_gathered,
     friction_local,
     normal_local,
     scatter_gradient,
@@ -37,13 +37,47 @@ class ActiveBatch:
     hess: np.ndarray  # (n, 12, 12) [1/m]
 
 
+# Pair codes: one int64 per (a, b, shift) key, ordered as the keys; shifts must lie in (-CODE_BASE / 2, CODE_BASE / 2).
+CODE_BASE = 1024
+
+
+def pair_codes(a: np.ndarray, b: np.ndarray, shift: np.ndarray, m: int) -> np.ndarray:
+    """Integer codes (n,) of the pair keys ``(a, b, shift)`` of a set of ``m`` segments (as :func:`_duplicates`)."""
+    codes = np.asarray(a, dtype=np.int64) * m + np.asarray(b, dtype=np.int64)
+    for i in range(shift.shape[1]):
+        codes = codes * CODE_BASE + (shift[:, i].astype(np.int64) + CODE_BASE // 2)
+    return codes
+
+
+@dataclass
+class CandidateList:
+    """The broad-phase list of :meth:`ContactGeometry._candidates` on the compiled path, as arrays.
+
+    Pair ``i`` is segment ``ia[i]`` against segment ``ib[i]`` in image ``shifts[i]`` (translated by ``sv[i]``
+    [m]); ``dofs[i]`` are the DOFs of its four endpoints, ``ra[i]``, ``rb[i]`` the two radii [m], ``codes[i]`` its
+    key.
+    """
+
+    ia: np.ndarray
+    ib: np.ndarray
+    shifts: np.ndarray
+    sv: np.ndarray
+    dofs: np.ndarray
+    ra: np.ndarray
+    rb: np.ndarray
+    codes: np.ndarray
+
+    def key(self, i: int) -> tuple[int, int, tuple[int, ...]]:
+        return int(self.ia[i]), int(self.ib[i]), tuple(int(v) for v in self.shifts[i])
+
+
 def pair_dofs(seg, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     """DOF indices (n, 12) of ``[p0, p1, q0, q1]`` of the segment pairs (ia, ib)."""
     return np.concatenate([seg.dofs0[ia], seg.dofs1[ia], seg.dofs0[ib], seg.dofs1[ib]], axis=1)
 
 
-def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float):
-    """The broad-phase list ``(keys, ia, ib, shift vectors)`` of ContactGeometry._candidates, from arrays.
+def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float) -> CandidateList:
+    """The broad-phase list of ContactGeometry._candidates, from arrays.
 
     Pairs of thread neighbours are dropped, then those farther apart than ``reach - 2 rmax`` (the screen by
     the true segment distance of the list form).
@@ -59,27 +93,81 @@ def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float):
         dist = closest_distances(p0[ia], p1[ia], p0[ib] + sv, p1[ib] + sv)
         near = dist - seg.radius[ia] - seg.radius[ib] < geometry.cutoff + 2.0 * geometry.margin
         ia, ib, sv, shifts = ia[near], ib[near], sv[near], shifts[near]
-    keys = list(zip(ia.tolist(), ib.tolist(), map(tuple, shifts.tolist()), strict=True))
-    return keys, ia, ib, sv
+    shifts = shifts.reshape(len(ia), len(lattice))
+    if len(lattice) and len(ia) and np.abs(shifts).max() >= CODE_BASE // 2:
+        raise AssertionError(f"image shift {np.abs(shifts).max()} beyond the pair codes' range")
+    return CandidateList(ia, ib, shifts, np.ascontiguousarray(sv), pair_dofs(seg, ia, ib),
+                         seg.radius[ia], seg.radius[ib], pair_codes(ia, ib, shifts, len(seg)))
 
 
-def narrow_phase(geometry, x: np.ndarray, keys: list, ia: np.ndarray, ib: np.ndarray, sv: np.ndarray) -> dict:
-    """PairGeometry (without derivatives) of the listed pairs whose gap is below the cutoff, keyed as ``keys``."""
+@dataclass
+class PairArrays:
+    """The candidate pairs of one configuration whose gap is below the cutoff (compiled path), list order.
+
+    ``rows`` index the :class:`CandidateList`; ``s, t, free, w, dist`` are their closest points, ``gap`` [m]
+    the distance less the radii, ``kept`` False for a duplicate (after the held counted set), ``active`` the
+    positions (into ``rows``) of the kept, overlapping pairs.  The derivatives of the active pairs
+    (:meth:`ContactGeometry.active_batch`) and the dict of :class:`PairGeometry` are made on demand: the line
+    search needs only the gaps.
+    """
+
+    cands: CandidateList
+    rows: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+    free: np.ndarray
+    w: np.ndarray
+    dist: np.ndarray
+    gap: np.ndarray
+    kept: np.ndarray | None = None
+    active: np.ndarray | None = None
+    batch: ActiveBatch | None = None
+    pairs: dict | None = None
+    energy_memo: tuple | None = None
+
+    @property
+    def codes(self) -> np.ndarray:
+        return self.cands.codes[self.rows]
+
+
+def near_pairs(x: np.ndarray, cands: CandidateList, cutoff: float) -> PairArrays:
+    """Closest points of every listed pair in configuration ``x``; those with a gap below ``cutoff`` [m]."""
+    s, t, free, w, dist = closest_points_gathered(np.ascontiguousarray(x, dtype=float), cands.dofs, cands.sv)
+    gap = dist - cands.ra - cands.rb  # in this order: the gaps of the reference path, bit for bit
+    rows = np.flatnonzero(gap < cutoff)
+    return PairArrays(cands, rows, s[rows], t[rows], free[rows], w[rows], dist[rows], gap[rows])
+
+
+def active_batch(x: np.ndarray, arr: PairArrays) -> ActiveBatch:
+    """Closest points, distance gradient and Hessian of the active pairs of ``arr`` in configuration ``x``."""
+    rows = arr.rows[arr.active]
+    cands = arr.cands
+    dofs = cands.dofs[rows]
+    if not len(rows):
+        return ActiveBatch(dofs, np.zeros(0), np.zeros((0, 12)), np.zeros((0, 12, 12)))
+    _, _, _, _, dist, grad, hess = distance_derivatives_gathered(np.ascontiguousarray(x, dtype=float), dofs,
+                                                                 cands.sv[rows])
+    return ActiveBatch(dofs, dist - cands.ra[rows] - cands.rb[rows], grad, hess)
+
+
+def pair_dict(x: np.ndarray, arr: PairArrays, batch: ActiveBatch) -> dict:
+    """The pairs of ``arr`` as :class:`PairGeometry` keyed ``(a, b, shift)``, with the derivatives of ``batch``
+    on the active ones (the form of the numpy reference path)."""
     from knitrig.sim.contact.terms import PairGeometry
 
-    seg = geometry.segments
-    dofs = pair_dofs(seg, ia, ib)
-    p0, p1 = x[dofs[:, 0:3]], x[dofs[:, 3:6]]
-    q0, q1 = x[dofs[:, 6:9]] + sv, x[dofs[:, 9:12]] + sv
-    s, t, free, w, dist = closest_points_batch(p0, p1, q0, q1)
-    gap = dist - seg.radius[ia] - seg.radius[ib]
-    near = np.flatnonzero(gap < geometry.cutoff)
-    # Python floats and bools from lists: element access on numpy arrays costs more than the objects built here.
-    rows = zip(near.tolist(), s[near].tolist(), t[near].tolist(), free[near].tolist(), dist[near].tolist(),
-               gap[near].tolist(), strict=True)
+    cands = arr.cands
     out = {}
-    for k, sk, tk, fk, dk, gk in rows:
-        out[keys[k]] = PairGeometry(keys[k], dofs[k], sv[k], ClosestPoints(sk, tk, fk[0], fk[1], w[k], dk), gk)
+    position = {int(k): i for i, k in enumerate(arr.active.tolist())}
+    rows = zip(arr.rows.tolist(), arr.s.tolist(), arr.t.tolist(), arr.free.tolist(), arr.dist.tolist(),
+               arr.gap.tolist(), arr.kept.tolist(), strict=True)
+    for k, (row, sk, tk, fk, dk, gk, kept) in enumerate(rows):
+        key = cands.key(row)
+        pg = PairGeometry(key, cands.dofs[row], cands.sv[row], ClosestPoints(sk, tk, fk[0], fk[1], arr.w[k], dk),
+                          gk, kept=kept)
+        i = position.get(k)
+        if i is not None:
+            pg.grad, pg.hess = batch.grad[i], batch.hess[i]
+        out[key] = pg
     return out
 
 
@@ -159,52 +247,23 @@ def _duplicates(a, b, shift, s, t, nb, inc, m):
 _duplicates_kernel = cached_njit()(_duplicates) if cached_njit() is not None else None
 
 
-def duplicate_mask(geometry, pairs: dict) -> np.ndarray | None:
-    """Which pairs :meth:`ContactGeometry._mark_duplicates` marks as duplicates (True), in dict order, with the
-    numba loop :func:`_duplicates`; None without numba, or when a shift is too large for its integer codes (the
-    Python loop then does it)."""
-    if _duplicates_kernel is None:
-        return None
+def duplicate_marks(geometry, arr: PairArrays) -> np.ndarray:
+    """Which pairs of ``arr`` :meth:`ContactGeometry._mark_duplicates` marks as duplicates (True), with the
+    numba loop :func:`_duplicates`."""
     seg = geometry.segments
     table = getattr(geometry, "_neighbour_table", None)
     if table is None or table[0] is not seg:
         table = geometry._neighbour_table = (seg, *neighbour_table(seg))
     _, nb, inc = table
-    n = len(pairs)
+    n = len(arr.rows)
     dim = len(geometry.lattice)
     if n == 0:
         return np.zeros(0, dtype=bool)
-    keys = list(pairs)
-    shift = np.array([k[2] for k in keys], dtype=np.int64).reshape(n, dim)
-    if dim and np.abs(shift).max() >= 500:
-        return None
     if inc.shape[2] != dim:
         inc = np.zeros((len(seg), 2, dim), dtype=np.int64)
-    a = np.fromiter((k[0] for k in keys), dtype=np.int64, count=n)
-    b = np.fromiter((k[1] for k in keys), dtype=np.int64, count=n)
-    s = np.fromiter((pg.cp.s for pg in pairs.values()), dtype=float, count=n)
-    t = np.fromiter((pg.cp.t for pg in pairs.values()), dtype=float, count=n)
-    return _duplicates_kernel(a, b, shift, s, t, nb, inc, len(seg))
-
-
-def attach_derivatives(geometry, x: np.ndarray, pairs: list) -> ActiveBatch:
-    """Closest points, distance gradient and Hessian of ``pairs`` (set on each), and their batch."""
-    if not pairs:
-        return ActiveBatch(np.zeros((0, 12), dtype=np.int64), np.zeros(0), np.zeros((0, 12)), np.zeros((0, 12, 12)))
-    seg = geometry.segments
-    dofs = np.array([pg.dofs for pg in pairs])
-    sv = np.array([pg.shift_vec for pg in pairs])
-    p0, p1 = x[dofs[:, 0:3]], x[dofs[:, 3:6]]
-    q0, q1 = x[dofs[:, 6:9]] + sv, x[dofs[:, 9:12]] + sv
-    s, t, free, w, dist, grad, hess = distance_derivatives_batch(p0, p1, q0, q1)
-    ia = np.array([pg.key[0] for pg in pairs])
-    ib = np.array([pg.key[1] for pg in pairs])
-    gap = dist - seg.radius[ia] - seg.radius[ib]
-    for k, (pg, sk, tk, fk, dk) in enumerate(zip(pairs, s.tolist(), t.tolist(), free.tolist(), dist.tolist(),
-                                                  strict=True)):
-        pg.cp = ClosestPoints(sk, tk, fk[0], fk[1], w[k], dk)
-        pg.grad, pg.hess = grad[k], hess[k]
-    return ActiveBatch(dofs, gap, grad, hess)
+    cands = arr.cands
+    return _duplicates_kernel(cands.ia[arr.rows], cands.ib[arr.rows], cands.shifts[arr.rows], arr.s, arr.t, nb, inc,
+                              len(seg))
 
 
 class NormalBatch:
@@ -239,29 +298,42 @@ class NormalBatch:
                 np.array(self._h, dtype=float).ravel())
 
 
+def _spring_arrays(friction):
+    """The springs that carry a force, as the arrays of :func:`friction_local` (None when there are none);
+    kept while the state, mu and the lattice stay the same (the line search asks many times per increment)."""
+    geo = friction.geometry
+    memo = getattr(friction, "_spring_memo", None)
+    if (memo is not None and memo[0] is friction.state and memo[1] == len(friction.state) and memo[2] == friction.mu
+            and np.array_equal(memo[3], geo.lattice)):
+        return memo[4]
+    items = [] if friction.mu == 0.0 else [(key, st) for key, st in friction.state.items() if st.N > 0.0]
+    arrays = None
+    if items:
+        ia = np.array([key[0] for key, _ in items])
+        ib = np.array([key[1] for key, _ in items])
+        dofs = pair_dofs(geo.segments, ia, ib)
+        if len(geo.lattice):
+            shifts = np.array([key[2] for key, _ in items], dtype=float).reshape(len(items), len(geo.lattice))
+            sv = shifts @ geo.lattice
+        else:
+            sv = np.zeros((len(items), 3))
+        arrays = (dofs, np.ascontiguousarray(sv), np.array([st.s for _, st in items], dtype=float),
+                  np.array([st.t for _, st in items], dtype=float), np.array([st.c0 for _, st in items], dtype=float),
+                  np.array([st.u0 for _, st in items], dtype=float), np.array([st.n for _, st in items], dtype=float),
+                  np.array([st.N for _, st in items], dtype=float))
+    friction._spring_memo = (friction.state, len(friction.state), friction.mu, geo.lattice.copy(), arrays)
+    return arrays
+
+
 def friction_terms(friction, x: np.ndarray, order: int):
     """Friction potential [J], gradient [N] (order >= 1) and consistent tangent [N/m] (order >= 2)."""
     ndof = friction.ndof
-    items = [] if friction.mu == 0.0 else [(key, st) for key, st in friction.state.items() if st.N > 0.0]
-    if not items:
+    arrays = _spring_arrays(friction)
+    if arrays is None:
         return 0.0, np.zeros(ndof) if order >= 1 else None, sp.csr_matrix((ndof, ndof)) if order >= 2 else None
-    geo = friction.geometry
-    ia = np.array([key[0] for key, _ in items])
-    ib = np.array([key[1] for key, _ in items])
-    dofs = pair_dofs(geo.segments, ia, ib)
-    if len(geo.lattice):
-        shifts = np.array([key[2] for key, _ in items], dtype=float).reshape(len(items), len(geo.lattice))
-        sv = shifts @ geo.lattice
-    else:
-        sv = np.zeros((len(items), 3))
-    s = np.array([st.s for _, st in items], dtype=float)
-    t = np.array([st.t for _, st in items], dtype=float)
-    c0 = np.array([st.c0 for _, st in items], dtype=float)
-    u0 = np.array([st.u0 for _, st in items], dtype=float)
-    n = np.array([st.n for _, st in items], dtype=float)
-    N = np.array([st.N for _, st in items], dtype=float)
-    psi, g, h = friction_local(np.ascontiguousarray(x, dtype=float), dofs, sv, s, t, c0, u0, n, N,
-                               float(friction.mu), float(friction.kt), order)
+    dofs = arrays[0]
+    psi, g, h = friction_local(np.ascontiguousarray(x, dtype=float), *arrays, float(friction.mu), float(friction.kt),
+                               order)
     grad = scatter_gradient(ndof, dofs, g) if order >= 1 else None
     hess = scatter_hessian(ndof, dofs, h) if order >= 2 else None
     return float(psi), grad, hess

@@ -5,6 +5,9 @@ compare it to round-off:
 
 - :func:`closest_points_batch`: :func:`knitrig.sim.contact.closest_points.closest_points` (the same branches);
 - :func:`distance_derivatives_batch`: :func:`knitrig.sim.contact.closest_points.distance_derivatives`;
+- :func:`closest_points_gathered`, :func:`distance_derivatives_gathered`: the same two, reading the endpoints
+  from the DOF vector (pair DOF indices and image shift vectors) instead of from gathered copies;
+- :func:`penalty_energy`: the energy of :func:`normal_local` without its derivatives (the line search's);
 - :func:`normal_local`: the per-pair gradient and Hessian of
   :class:`knitrig.sim.contact.terms.NormalContact` (cubic penalty of :mod:`knitrig.sim.contact.normal_law`);
 - :func:`friction_local`: the per-spring potential, gradient and consistent tangent of
@@ -138,6 +141,62 @@ def _tmv(a, v):
     return out
 
 
+def _derivatives_one(p0, p1, q0, q1):
+    """Closest points of one pair with the gradient (12,) and Hessian (12, 12) of their distance."""
+    s, t, fs, ft, w, d = _closest_one(p0, p1, q0, q1)
+    dd = max(d, 1e-300)
+    nv = w / dd
+    A = _interp(s, t)
+    grad = _tmv(A, nv)
+    # parameter Jacobian (closest_points.parameter_jacobian)
+    e1 = p1 - p0
+    e2 = q1 - q0
+    dgs = _tmv(A, e1)
+    dgt = -_tmv(A, e2)
+    for c in range(3):
+        dgs[c] -= w[c]
+        dgs[3 + c] += w[c]
+        dgt[6 + c] += w[c]
+        dgt[9 + c] -= w[c]
+    h11 = e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]
+    h12 = -(e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2])
+    h22 = e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]
+    dy = np.zeros((2, 12))
+    if fs and ft:
+        det = h11 * h22 - h12 * h12
+        for m in range(12):
+            dy[0, m] = -(h22 * dgs[m] - h12 * dgt[m]) / det
+            dy[1, m] = -(-h12 * dgs[m] + h11 * dgt[m]) / det
+    elif fs:
+        dy[0] = -dgs / h11
+    elif ft:
+        dy[1] = -dgt / h22
+    dw = A.copy()
+    for c in range(3):
+        for m in range(12):
+            dw[c, m] += e1[c] * dy[0, m] - e2[c] * dy[1, m]
+    proj = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            proj[i, j] = ((1.0 if i == j else 0.0) - nv[i] * nv[j]) / dd
+    h = _tmm(A, _mm(proj, dw))
+    dans = np.zeros(12)
+    dant = np.zeros(12)
+    for c in range(3):
+        dans[c] = -nv[c]
+        dans[3 + c] = nv[c]
+        dant[6 + c] = nv[c]
+        dant[9 + c] = -nv[c]
+    for i in range(12):
+        for j in range(12):
+            h[i, j] += dans[i] * dy[0, j] + dant[i] * dy[1, j]
+    hess = np.empty((12, 12))
+    for i in range(12):
+        for j in range(12):
+            hess[i, j] = 0.5 * (h[i, j] + h[j, i])
+    return s, t, fs, ft, w, d, grad, hess
+
+
 def _distance_derivatives_batch(p0, p1, q0, q1):
     n = p0.shape[0]
     s_out = np.empty(n)
@@ -148,58 +207,62 @@ def _distance_derivatives_batch(p0, p1, q0, q1):
     grad = np.empty((n, 12))
     hess = np.empty((n, 12, 12))
     for k in range(n):
-        s, t, fs, ft, w, d = _closest_one(p0[k], p1[k], q0[k], q1[k])
-        s_out[k], t_out[k], free[k, 0], free[k, 1], w_out[k], dist[k] = s, t, fs, ft, w, d
-        dd = max(d, 1e-300)
-        nv = w / dd
-        A = _interp(s, t)
-        grad[k] = _tmv(A, nv)
-        # parameter Jacobian (closest_points.parameter_jacobian)
-        e1 = p1[k] - p0[k]
-        e2 = q1[k] - q0[k]
-        dgs = _tmv(A, e1)
-        dgt = -_tmv(A, e2)
-        for c in range(3):
-            dgs[c] -= w[c]
-            dgs[3 + c] += w[c]
-            dgt[6 + c] += w[c]
-            dgt[9 + c] -= w[c]
-        h11 = e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]
-        h12 = -(e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2])
-        h22 = e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]
-        dy = np.zeros((2, 12))
-        if fs and ft:
-            det = h11 * h22 - h12 * h12
-            for m in range(12):
-                dy[0, m] = -(h22 * dgs[m] - h12 * dgt[m]) / det
-                dy[1, m] = -(-h12 * dgs[m] + h11 * dgt[m]) / det
-        elif fs:
-            dy[0] = -dgs / h11
-        elif ft:
-            dy[1] = -dgt / h22
-        dw = A.copy()
-        for c in range(3):
-            for m in range(12):
-                dw[c, m] += e1[c] * dy[0, m] - e2[c] * dy[1, m]
-        proj = np.empty((3, 3))
-        for i in range(3):
-            for j in range(3):
-                proj[i, j] = ((1.0 if i == j else 0.0) - nv[i] * nv[j]) / dd
-        h = _tmm(A, _mm(proj, dw))
-        dans = np.zeros(12)
-        dant = np.zeros(12)
-        for c in range(3):
-            dans[c] = -nv[c]
-            dans[3 + c] = nv[c]
-            dant[6 + c] = nv[c]
-            dant[9 + c] = -nv[c]
-        for i in range(12):
-            for j in range(12):
-                h[i, j] += dans[i] * dy[0, j] + dant[i] * dy[1, j]
-        for i in range(12):
-            for j in range(12):
-                hess[k, i, j] = 0.5 * (h[i, j] + h[j, i])
+        s_out[k], t_out[k], free[k, 0], free[k, 1], w_out[k], dist[k], grad[k], hess[k] = _derivatives_one(
+            p0[k], p1[k], q0[k], q1[k])
     return s_out, t_out, free, w_out, dist, grad, hess
+
+
+def _gather(x, dofs, shift, k, p0, p1, q0, q1):
+    """The endpoints of listed pair k from the DOF vector, the second segment moved to its image."""
+    for c in range(3):
+        p0[c] = x[dofs[k, c]]
+        p1[c] = x[dofs[k, 3 + c]]
+        q0[c] = x[dofs[k, 6 + c]] + shift[k, c]
+        q1[c] = x[dofs[k, 9 + c]] + shift[k, c]
+
+
+def _closest_points_gathered(x, dofs, shift):
+    """:func:`closest_points_batch` of the pairs at ``dofs`` (n, 12) of ``x``, image shift vectors (n, 3)."""
+    n = dofs.shape[0]
+    s = np.empty(n)
+    t = np.empty(n)
+    free = np.zeros((n, 2), dtype=np.bool_)
+    w = np.empty((n, 3))
+    dist = np.empty(n)
+    p0, p1, q0, q1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for k in range(n):
+        _gather(x, dofs, shift, k, p0, p1, q0, q1)
+        s[k], t[k], free[k, 0], free[k, 1], w[k], dist[k] = _closest_one(p0, p1, q0, q1)
+    return s, t, free, w, dist
+
+
+def _distance_derivatives_gathered(x, dofs, shift):
+    """:func:`distance_derivatives_batch` of the pairs at ``dofs`` (n, 12) of ``x``, shift vectors (n, 3)."""
+    n = dofs.shape[0]
+    s_out = np.empty(n)
+    t_out = np.empty(n)
+    free = np.zeros((n, 2), dtype=np.bool_)
+    w_out = np.empty((n, 3))
+    dist = np.empty(n)
+    grad = np.empty((n, 12))
+    hess = np.empty((n, 12, 12))
+    p0, p1, q0, q1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for k in range(n):
+        _gather(x, dofs, shift, k, p0, p1, q0, q1)
+        s_out[k], t_out[k], free[k, 0], free[k, 1], w_out[k], dist[k], grad[k], hess[k] = _derivatives_one(
+            p0, p1, q0, q1)
+    return s_out, t_out, free, w_out, dist, grad, hess
+
+
+def _penalty_energy(gap, stiffness):
+    """The cubic penalty energy of :func:`_normal_local` alone (same terms, same order)."""
+    energy = 0.0
+    for k in range(gap.shape[0]):
+        gk = gap[k]
+        if gk >= 0.0:
+            continue
+        energy += stiffness * (-gk) ** 3 / 3.0
+    return energy
 
 
 def _normal_local(gap, grad, hess, stiffness):
@@ -272,12 +335,18 @@ if njit is not None:
     _tmm = njit(_tmm)
     _mv = njit(_mv)
     _tmv = njit(_tmv)
+    _derivatives_one = njit(_derivatives_one)
+    _gather = njit(_gather)
     closest_points_batch = njit(_closest_points_batch)
     distance_derivatives_batch = njit(_distance_derivatives_batch)
+    closest_points_gathered = njit(_closest_points_gathered)
+    distance_derivatives_gathered = njit(_distance_derivatives_gathered)
+    penalty_energy = njit(_penalty_energy)
     normal_local = njit(_normal_local)
     friction_local = njit(_friction_local)
 else:  # pragma: no cover
     closest_points_batch = distance_derivatives_batch = normal_local = friction_local = None
+    closest_points_gathered = distance_derivatives_gathered = penalty_energy = None
 
 
 def scatter_gradient(ndof: int, dofs: np.ndarray, local: np.ndarray) -> np.ndarray:

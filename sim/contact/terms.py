@@ -31,12 +31,16 @@ import numpy as np
 import scipy.sparse as sp
 
 from knitrig.sim.contact.batch_terms import (
+    CODE_BASE,
     NormalBatch,
-    attach_derivatives,
+    PairArrays,
+    active_batch,
     candidate_list,
-    duplicate_mask,
+    duplicate_marks,
     friction_terms,
-    narrow_phase,
+    near_pairs,
+    pair_codes,
+    pair_dict,
 )
 from knitrig.sim.contact.broad_phase import candidate_pairs
 from knitrig.sim.contact.closest_points import (
@@ -47,6 +51,7 @@ from knitrig.sim.contact.closest_points import (
     interpolation_matrix,
 )
 from knitrig.sim.contact.normal_law import CubicPenalty
+from knitrig.sim.contact.pair_kernels import penalty_energy
 from knitrig.sim.contact.segments import SegmentSet
 from knitrig.sim.der.assembly_kernels import compiled_default, numba_available
 from knitrig.sim.errors import SimInputError
@@ -90,7 +95,7 @@ class ContactGeometry:
     def __init__(self, segments: SegmentSet, lattice=(), cutoff: float | None = None,
                  compiled: bool | None = None) -> None:
         self.compiled = compiled_default() if compiled is None else bool(compiled and numba_available())
-        self._batch = None
+        self._arrays: PairArrays | None = None
         self.segments = segments
         self.lattice = np.asarray(lattice, dtype=float).reshape(-1, 3)
         rmax = float(segments.radius.max(initial=0.0))
@@ -102,6 +107,7 @@ class ContactGeometry:
         self._list_ref = None
         self._list = None
         self.counted: set[PairKey] | None = None
+        self._counted_codes: tuple[set, int, np.ndarray] | None = None
 
     def hold_counted(self, keys=()) -> None:
         """Start a solve: from now on, a pair once counted stays counted while it overlaps.
@@ -152,18 +158,28 @@ class ContactGeometry:
         gap = cp.distance - seg.radius[a] - seg.radius[b]
         return PairGeometry(key, dofs, sv, cp, gap, grad, hess)
 
+    def _cached(self, x: np.ndarray) -> bool:
+        return (self._cache_x is not None and self._cache_x.shape == x.shape and np.array_equal(self._cache_x, x)
+                and np.array_equal(self._cache_lattice, self.lattice))
+
+    def _remember(self, x: np.ndarray) -> None:
+        self._cache_x = x.copy()
+        self._cache_lattice = self.lattice.copy()
+
     def evaluate(self, x: np.ndarray) -> dict[PairKey, PairGeometry]:
         """All candidate pairs within the cutoff in configuration ``x``, duplicates marked ``kept=False``."""
-        if (self._cache_x is not None and self._cache_x.shape == x.shape and np.array_equal(self._cache_x, x)
-                and np.array_equal(self._cache_lattice, self.lattice)):
+        if self.compiled:
+            arr = self.pair_arrays(x)
+            if arr.pairs is None:
+                arr.pairs = pair_dict(self._cache_x, arr, self.active_batch(x))
+            return arr.pairs
+        if self._cached(x):
             return self._cache
         seg = self.segments
         p0, p1 = seg.endpoints(x)
         out: dict[PairKey, PairGeometry] = {}
         cands, ia, ib, sv = self._candidates(p0, p1)
-        if cands and self.compiled:
-            out.update(narrow_phase(self, x, cands, ia, ib, sv))
-        elif cands:
+        if cands:
             dist = closest_distances(p0[ia], p1[ia], p0[ib] + sv, p1[ib] + sv)
             gaps = dist - seg.radius[ia] - seg.radius[ib]
             for idx in np.flatnonzero(gaps < self.cutoff):
@@ -176,17 +192,62 @@ class ContactGeometry:
                     pg.kept = True
                 elif pg.kept and pg.gap < 0.0:
                     self.counted.add(key)
-        if self.compiled:
-            self._batch = attach_derivatives(self, x, [pg for pg in out.values() if pg.kept and pg.gap < 0.0])
-        else:
-            for pg in out.values():
-                if pg.kept and pg.gap < 0.0:
-                    full = self.pair(x, pg.key, derivatives=True)
-                    pg.cp, pg.grad, pg.hess = full.cp, full.grad, full.hess
-        self._cache_x = x.copy()
-        self._cache_lattice = self.lattice.copy()
+        for pg in out.values():
+            if pg.kept and pg.gap < 0.0:
+                full = self.pair(x, pg.key, derivatives=True)
+                pg.cp, pg.grad, pg.hess = full.cp, full.grad, full.hess
+        self._remember(x)
         self._cache = out
         return out
+
+    def pair_arrays(self, x: np.ndarray) -> PairArrays:
+        """The compiled path's evaluation of configuration ``x``: :meth:`evaluate` as arrays, without
+        derivatives (:meth:`active_batch` adds them)."""
+        if self._arrays is not None and self._cached(x):
+            return self._arrays
+        p0, p1 = self.segments.endpoints(x)
+        arr = near_pairs(x, self._candidates(p0, p1), self.cutoff)
+        kept = ~self._duplicate_marks(arr)
+        if self.counted is not None:
+            codes = arr.codes
+            held = self._held_codes()
+            pos = np.minimum(np.searchsorted(held, codes), max(len(held) - 1, 0))
+            inset = held[pos] == codes if len(held) else np.zeros(len(codes), dtype=bool)
+            kept |= inset
+            for i in np.flatnonzero(kept & ~inset & (arr.gap < 0.0)).tolist():
+                self.counted.add(arr.cands.key(int(arr.rows[i])))
+        arr.kept = kept
+        arr.active = np.flatnonzero(kept & (arr.gap < 0.0))
+        self._arrays = arr
+        self._remember(x)
+        return arr
+
+    def _duplicate_marks(self, arr: PairArrays) -> np.ndarray:
+        """The duplicate rule on the compiled path (the numba form of :meth:`_mark_duplicates`)."""
+        return duplicate_marks(self, arr)
+
+    def _held_codes(self) -> np.ndarray:
+        """The held counted set as sorted pair codes (recomputed when the set has changed)."""
+        memo = self._counted_codes
+        if memo is not None and memo[0] is self.counted and memo[1] == len(self.counted):
+            return memo[2]
+        keys = list(self.counted)
+        dim = len(self.lattice)
+        a = np.array([k[0] for k in keys], dtype=np.int64)
+        b = np.array([k[1] for k in keys], dtype=np.int64)
+        shift = np.array([k[2] for k in keys], dtype=np.int64).reshape(len(keys), dim)
+        if len(keys) and dim and np.abs(shift).max() >= CODE_BASE // 2:
+            raise SimInputError(f"held contact pair with image shift {np.abs(shift).max()}: beyond the pair codes")
+        codes = np.sort(pair_codes(a, b, shift, len(self.segments)))
+        self._counted_codes = (self.counted, len(self.counted), codes)
+        return codes
+
+    def active_batch(self, x: np.ndarray):
+        """The kept, overlapping pairs of configuration ``x`` with their distance derivatives (compiled path)."""
+        arr = self.pair_arrays(x)
+        if arr.batch is None:
+            arr.batch = active_batch(self._cache_x, arr)
+        return arr.batch
 
     def _candidates(self, p0: np.ndarray, p1: np.ndarray):
         """The broad-phase list, kept while no node has moved more than half its margin since it was made."""
@@ -197,7 +258,7 @@ class ContactGeometry:
                 and float(np.abs(pts - ref[0]).max(initial=0.0)) < 0.5 * self.margin):
             return self._list
         rmax = float(seg.radius.max(initial=0.0))
-        if self.compiled:
+        if self.compiled:  # a CandidateList
             self._list = candidate_list(self, p0, p1, self.cutoff + 2.0 * rmax + 2.0 * self.margin)
             self._list_ref = (pts.copy(), self.lattice.copy())
             return self._list
@@ -236,14 +297,8 @@ class ContactGeometry:
         return pg.cp.t if swapped else pg.cp.s
 
     def _mark_duplicates(self, pairs: dict[PairKey, PairGeometry]) -> None:
-        if self.compiled:
-            # The same rule on arrays (batch_terms.duplicate_mask); this loop stays the reference.
-            marked = duplicate_mask(self, pairs)
-            if marked is not None:
-                for pg, m in zip(pairs.values(), marked.tolist(), strict=True):
-                    if m:
-                        pg.kept = False
-                return
+        """The duplicate rule on the numpy reference path (``kept = False`` on the dropped pairs); the compiled
+        path's :meth:`_duplicate_marks` is its numba form."""
         seg = self.segments
         for key, pg in pairs.items():
             a, b, shift = key
@@ -349,8 +404,7 @@ class NormalContact:
 
     def _compiled(self, x) -> NormalBatch:
         """The compiled terms of configuration ``x``, computed once per configuration and law."""
-        self.geometry.evaluate(x)
-        batch = self.geometry._batch
+        batch = self.geometry.active_batch(x)
         memo = getattr(self, "_memo", None)
         if memo is None or memo.batch is not batch or memo.stiffness != self.law.stiffness:
             memo = self._memo = NormalBatch(batch, self.law.stiffness, self.ndof)
@@ -359,7 +413,11 @@ class NormalContact:
     def energy(self, x: np.ndarray) -> float:
         """Penalty energy [J]."""
         if self.geometry.compiled:
-            return self._compiled(x).energy
+            # From the gaps alone (no derivatives): most energies are the line search's trial points.
+            arr = self.geometry.pair_arrays(x)
+            if arr.energy_memo is None or arr.energy_memo[0] != self.law.stiffness:
+                arr.energy_memo = (self.law.stiffness, float(penalty_energy(arr.gap[arr.active], self.law.stiffness)))
+            return arr.energy_memo[1]
         return float(sum(self.law.energy(pg.gap) for pg in self._active(x)))
 
     def gradient(self, x: np.ndarray) -> np.ndarray:

@@ -12,7 +12,14 @@ import pytest
 
 from knitrig.sim.contact.closest_points import closest_points, distance_derivatives
 from knitrig.sim.contact.normal_law import CubicPenalty
-from knitrig.sim.contact.pair_kernels import closest_points_batch, distance_derivatives_batch
+from knitrig.sim.contact.pair_kernels import (
+    closest_points_batch,
+    closest_points_gathered,
+    distance_derivatives_batch,
+    distance_derivatives_gathered,
+    normal_local,
+    penalty_energy,
+)
 from knitrig.sim.contact.segments import SegmentSet
 from knitrig.sim.contact.terms import ContactGeometry, CoulombFriction, NormalContact
 from knitrig.sim.der import Material, Rod, RodSystem
@@ -60,6 +67,26 @@ def test_batch_closest_points_and_derivatives_match_the_scalar_reference():
         assert close(hess[k], h_ref), k
         n_both_free += cp.free_s and cp.free_t
     assert n_both_free > 20  # the implicit-function branch of the Hessian is exercised
+
+
+def test_gathered_kernels_and_the_energy_alone_are_the_batch_kernels_bit_for_bit():
+    """The compiled geometry reads the endpoints from the DOF vector, and the line search takes the penalty energy
+    without its derivatives: the results must be those of the batch kernels exactly (a solve whose energy moved by
+    an ulp can end elsewhere: the stick-slip end point follows round-off), not only to round-off."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=60)
+    dofs = np.array([rng.choice(60, size=12, replace=False) for _ in range(300)], dtype=np.int64)
+    sv = rng.normal(size=(300, 3))
+    p0, p1 = x[dofs[:, 0:3]], x[dofs[:, 3:6]]
+    q0, q1 = x[dofs[:, 6:9]] + sv, x[dofs[:, 9:12]] + sv
+    for batch, gathered in ((closest_points_batch(p0, p1, q0, q1), closest_points_gathered(x, dofs, sv)),
+                            (distance_derivatives_batch(p0, p1, q0, q1), distance_derivatives_gathered(x, dofs, sv))):
+        for a, b in zip(batch, gathered, strict=True):
+            assert np.array_equal(a, b)
+    _, _, _, _, dist, grad, hess = distance_derivatives_batch(p0, p1, q0, q1)
+    gap = dist - 0.9 * float(np.median(dist))  # about half the pairs overlap
+    assert 50 < np.count_nonzero(gap < 0) < 250
+    assert penalty_energy(gap, 3.7e9) == normal_local(gap, grad, hess, 3.7e9)[0]
 
 
 def crossed_rods(rng, n=6):
