@@ -4,7 +4,8 @@ Building a cell relaxes its initial curve without friction (proximal rounds, sec
 the result depends only on the cell's size, thread and discretisation and on the code that computes it, not
 on ``mu`` (friction is off during it, and the springs are anchored afterwards at zero elongation).  So it is
 computed once per (lx, ly, l, d, E, edges per stitch, contact parameters, code version) and kept in
-``$KNITRIG_CACHE`` (default ``~/.cache/knitrig``) as ``jersey-cell-<hash>.npz``; ``sim energy``, ``sim
+``$KNITRIG_CACHE`` (default ``~/.cache/knitrig``) as ``jersey-cell-<hash>.npz`` (or, where the initial curve
+does not fit the cell, ``jersey-cell-<hash>.unfit.txt`` with the error's message); ``sim energy``, ``sim
 relax``, the sweeps' tasks and the mock rig's DER fabric all build their cells through :func:`relaxed_cell`.
 
 The code version is a hash of the source of the packages that compute the state (``sim.cell``,
@@ -23,13 +24,12 @@ from pathlib import Path
 
 from knitrig.sim.cache_location import cache_dir
 from knitrig.sim.cell.cell import DIAMETER, MU, STITCH_LENGTH, YOUNGS_MODULUS, JerseyCell
+from knitrig.sim.errors import SimInputError
 
 log = logging.getLogger(__name__)
 
 # Bump when the meaning of a cached file changes in a way the source hash cannot see.
 FORMAT = 1
-
-
 
 
 # Modules of sim.cell that never touch a built cell's state: the protocols run on a cell (relaxation
@@ -98,7 +98,21 @@ def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwa
             log.warning("cell cache %s unusable (%s); relaxing a new cell", path, exc)
         else:
             return _with_friction(cell, mu)
-    cell = JerseyCell(lx, ly, mu=0.0, **kwargs)
+    # A size where the initial curve does not fit is remembered too: finding that out takes a cached start
+    # (which tries the requested size first) ~0.3 s per size.
+    unfit = path.with_suffix(".unfit.txt")
+    if unfit.is_file():
+        try:
+            message = unfit.read_text(encoding="utf-8")
+        except OSError:
+            message = ""
+        if message:
+            raise SimInputError(message)
+    try:
+        cell = JerseyCell(lx, ly, mu=0.0, **kwargs)
+    except SimInputError as exc:
+        _write_unfit(unfit, str(exc))
+        raise
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
@@ -111,6 +125,17 @@ def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwa
     except OSError as exc:
         log.warning("cell cache %s not written (%s)", path, exc)
     return _with_friction(cell, mu)
+
+
+def _write_unfit(path: Path, message: str) -> None:
+    """Record that the initial curve does not fit these parameters (the error's message), atomically."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(message, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:
+        log.warning("cell cache %s not written (%s)", path, exc)
 
 
 def _with_friction(cell: JerseyCell, mu: float) -> JerseyCell:

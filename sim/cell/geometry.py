@@ -17,7 +17,6 @@ interlocked with the legs of the next (the Jersey topology: each loop pulled thr
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import brentq
 
 from knitrig.sim.cache_location import cached_njit
 from knitrig.sim.der.assembly_kernels import compiled_default
@@ -109,6 +108,8 @@ def _solve_b(lx: float, c: float, k: float, stitch_length: float) -> float:
             f"cell size lx={lx * 1e3:.3f} mm: a stitch of length {stitch_length * 1e3:.3f} mm cannot span it "
             "as interlocked loops; use lx between about 0.2 and 0.45 of the stitch length"
         )
+    from scipy.optimize import brentq  # here: importing scipy.optimize costs a cached cell's start ~0.2 s
+
     return brentq(lambda bb: _length(lx, bb, c, k) - stitch_length, lo, hi, xtol=1e-12)
 
 
@@ -171,6 +172,8 @@ def jersey_nodes(lx: float, ly: float, stitch_length: float, diameter: float, n_
         return float(np.linalg.norm(np.diff(polyline(bb), axis=0), axis=1).sum()) - stitch_length
 
     # The polyline (not the smooth curve) has the stitch length, so the rod starts unstretched.
+    from scipy.optimize import brentq
+
     b = brentq(excess, 0.9 * b, 1.2 * b, xtol=1e-13)
     nodes = polyline(b)
     nodes[-1] = nodes[0] + np.array([lx, 0.0, 0.0])

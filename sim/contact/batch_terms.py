@@ -15,7 +15,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from knitrig.sim.cache_location import cached_njit
-from knitrig.sim.contact.candidate_arrays import candidate_arrays, excluded_mask
+from knitrig.sim.contact.broad_phase import image_shifts
+from knitrig.sim.contact.candidate_arrays import candidate_arrays, excluded_mask, listed_pairs, segment_table
 from knitrig.sim.contact.closest_points import ClosestPoints, closest_distances
 from knitrig.sim.contact.pair_kernels import (
     closest_points_gathered,
@@ -36,6 +37,10 @@ class ActiveBatch:
     grad: np.ndarray  # (n, 12)
     hess: np.ndarray  # (n, 12, 12) [1/m]
 
+
+# Up to this many segment images (segments x 3^lattice vectors) the broad phase checks every pair in one compiled
+# pass (candidate_arrays.listed_pairs); beyond, a k-d tree finds the candidates.
+DIRECT_PAIRS = 2000
 
 # Pair codes: one int64 per (a, b, shift) key, ordered as the keys; shifts must lie in (-CODE_BASE / 2, CODE_BASE / 2).
 CODE_BASE = 1024
@@ -80,19 +85,35 @@ def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float) -> Ca
     """The broad-phase list of ContactGeometry._candidates, from arrays.
 
     Pairs of thread neighbours are dropped, then those farther apart than ``reach - 2 rmax`` (the screen by
-    the true segment distance of the list form).
+    the true segment distance of the list form).  The screen is what fixes the list: a pair near the
+    midpoints' bound of the tree query is far outside it, so the direct pass and the tree give the same list.
     """
     seg = geometry.segments
     lattice = geometry.lattice
-    ia, ib, shifts = candidate_arrays(p0, p1, lattice, reach)
-    keep = ~excluded_mask(seg, ia, ib, shifts)
-    ia, ib, shifts = ia[keep], ib[keep], shifts[keep]
-    sv = shifts.astype(float) @ lattice if len(lattice) else np.zeros((len(ia), 3))
-    sv = sv.reshape(-1, 3)
-    if len(ia):
-        dist = closest_distances(p0[ia], p1[ia], p0[ib] + sv, p1[ib] + sv)
-        near = dist - seg.radius[ia] - seg.radius[ib] < geometry.cutoff + 2.0 * geometry.margin
-        ia, ib, sv, shifts = ia[near], ib[near], sv[near], shifts[near]
+    screen = geometry.cutoff + 2.0 * geometry.margin
+    if listed_pairs is not None and len(seg) * 3 ** len(lattice) <= DIRECT_PAIRS:
+        table = getattr(geometry, "_segment_table", None)
+        if table is None or table[0] is not seg:
+            table = geometry._segment_table = (seg, *segment_table(seg))
+        images = image_shifts(len(lattice))
+        table_shifts = np.array(images, dtype=np.int64).reshape(len(images), len(lattice))
+        vecs = table_shifts.astype(float) @ lattice if len(lattice) else np.zeros((1, 3))
+        half = 0.5 * np.linalg.norm(p1 - p0, axis=1)
+        radius = 2.0 * float(half.max(initial=0.0)) + reach
+        zero = (len(table_shifts) - 1) // 2 if len(lattice) else 0
+        ia, ib, img = listed_pairs(np.ascontiguousarray(p0), np.ascontiguousarray(p1), np.ascontiguousarray(vecs),
+                                   table_shifts, zero, radius, *table[1:], int(seg.exclude), seg.radius, screen)
+        shifts, sv = table_shifts[img], vecs[img].reshape(-1, 3)
+    else:
+        ia, ib, shifts = candidate_arrays(p0, p1, lattice, reach)
+        keep = ~excluded_mask(seg, ia, ib, shifts)
+        ia, ib, shifts = ia[keep], ib[keep], shifts[keep]
+        sv = shifts.astype(float) @ lattice if len(lattice) else np.zeros((len(ia), 3))
+        sv = sv.reshape(-1, 3)
+        if len(ia):
+            dist = closest_distances(p0[ia], p1[ia], p0[ib] + sv, p1[ib] + sv)
+            near = dist - seg.radius[ia] - seg.radius[ib] < screen
+            ia, ib, sv, shifts = ia[near], ib[near], sv[near], shifts[near]
     shifts = shifts.reshape(len(ia), len(lattice))
     if len(lattice) and len(ia) and np.abs(shifts).max() >= CODE_BASE // 2:
         raise AssertionError(f"image shift {np.abs(shifts).max()} beyond the pair codes' range")

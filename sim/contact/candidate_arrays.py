@@ -3,6 +3,8 @@
 
 Same pairs in the same order as the list form (per image shift, by image segment b, then base segment a), so
 that the two paths of :class:`knitrig.sim.contact.terms.ContactGeometry` see identical candidate lists.
+:func:`listed_pairs` does the tree's query, the exclusion and the distance screen in one compiled pass over
+all pairs: for the few hundred segments of a cell that is cheaper than building a tree.
 """
 
 from __future__ import annotations
@@ -10,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from knitrig.sim.cache_location import cached_njit
 from knitrig.sim.contact.broad_phase import image_shifts
+from knitrig.sim.contact.pair_kernels import _closest_one
 
 
 def candidate_arrays(p0: np.ndarray, p1: np.ndarray, lattice: np.ndarray, cutoff: float
@@ -83,3 +87,92 @@ def excluded_mask(seg, ia: np.ndarray, ib: np.ndarray, shifts: np.ndarray) -> np
         multiple = np.all(shifts == m[:, None] * per[None, :], axis=1)
         out |= sel & ~unshifted & multiple & (np.abs(j + m * n - i) <= seg.exclude)
     return out
+
+
+def segment_table(seg) -> tuple[np.ndarray, ...]:
+    """Per-segment arrays for :func:`listed_pairs`: rod, index along it, its rod's segment count, closed flag,
+    and periodicity vector (zeros for a rod that is not periodic)."""
+    m = len(seg)
+    dim = len(next(iter(seg.periodic_rods.values()), ()))
+    nseg = np.array([seg.n_segments[int(k)] for k in seg.rod], dtype=np.int64).reshape(m)
+    closed = np.array([seg.system.rods[int(k)].closed for k in seg.rod], dtype=np.bool_).reshape(m)
+    per = np.zeros((m, dim), dtype=np.int64)
+    for i, k in enumerate(seg.rod.tolist()):
+        if k in seg.periodic_rods:
+            per[i] = seg.periodic_rods[k]
+    return seg.rod.astype(np.int64), seg.index.astype(np.int64), nseg, closed, per
+
+
+def _listed_pairs(p0, p1, vecs, shifts, zero, radius, rod, index, nseg, closed, per, exclude, rad, screen):
+    """The list of :func:`candidate_arrays` + :func:`excluded_mask` + the screen by the true segment distance,
+    in one pass over all pairs (image, then b, then a: the list order) without a tree.
+
+    Midpoints within ``radius`` [m] (as the tree's query), not thread neighbours, and closer than ``screen`` [m]
+    in gap (distance less the radii ``rad``).  Returns ``(ia, ib, image index)``.
+    """
+    m = p0.shape[0]
+    nimg = vecs.shape[0]
+    dim = shifts.shape[1]
+    mid = 0.5 * (p0 + p1)
+    r2 = radius * radius
+    cap = 16 * m + 16
+    ia = np.empty(cap, dtype=np.int64)
+    ib = np.empty(cap, dtype=np.int64)
+    im = np.empty(cap, dtype=np.int64)
+    count = 0
+    q0 = np.empty(3)
+    q1 = np.empty(3)
+    for h in range(nimg):
+        unshifted = True
+        for i in range(dim):
+            if shifts[h, i] != 0:
+                unshifted = False
+        for b in range(m):
+            mbx, mby, mbz = mid[b, 0] + vecs[h, 0], mid[b, 1] + vecs[h, 1], mid[b, 2] + vecs[h, 2]
+            for a in range(b + 1 if h > zero else b):  # listed once: a < b, or a == b in a later image
+                dx, dy, dz = mid[a, 0] - mbx, mid[a, 1] - mby, mid[a, 2] - mbz
+                if dx * dx + dy * dy + dz * dz > r2:
+                    continue
+                if rod[a] == rod[b]:  # thread neighbours (SegmentSet.excluded)
+                    n = nseg[a]
+                    d = abs(index[a] - index[b])
+                    if unshifted:
+                        if closed[a]:
+                            dm = d % n
+                            if min(dm, n - dm) <= exclude:
+                                continue
+                        elif d <= exclude:
+                            continue
+                    else:
+                        c = -1
+                        for i in range(dim):
+                            if per[a, i] != 0:
+                                c = i
+                                break
+                        if c >= 0:
+                            mult = shifts[h, c] // per[a, c]
+                            same = True
+                            for i in range(dim):
+                                if shifts[h, i] != mult * per[a, i]:
+                                    same = False
+                            if same and abs(index[b] + mult * n - index[a]) <= exclude:
+                                continue
+                for i in range(3):
+                    q0[i] = p0[b, i] + vecs[h, i]
+                    q1[i] = p1[b, i] + vecs[h, i]
+                dist = _closest_one(p0[a], p1[a], q0, q1)[5]
+                if not dist - rad[a] - rad[b] < screen:
+                    continue
+                if count == cap:
+                    cap *= 2
+                    ia2, ib2, im2 = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64), np.empty(
+                        cap, dtype=np.int64)
+                    ia2[:count], ib2[:count], im2[:count] = ia[:count], ib[:count], im[:count]
+                    ia, ib, im = ia2, ib2, im2
+                ia[count], ib[count], im[count] = a, b, h
+                count += 1
+    return ia[:count], ib[:count], im[:count]
+
+
+_njit = cached_njit()
+listed_pairs = _njit(_listed_pairs) if _njit is not None else None

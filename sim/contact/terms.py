@@ -92,6 +92,8 @@ class ContactGeometry:
         "numpy"); False selects the per-pair numpy reference.
     """
 
+    LISTS_KEPT = 3  # broad-phase lists kept, each for the nodes within a margin of where it was made
+
     def __init__(self, segments: SegmentSet, lattice=(), cutoff: float | None = None,
                  compiled: bool | None = None) -> None:
         self.compiled = compiled_default() if compiled is None else bool(compiled and numba_available())
@@ -104,8 +106,7 @@ class ContactGeometry:
         self._cache_lattice: np.ndarray | None = None
         self._cache: dict[PairKey, PairGeometry] = {}
         self.margin = 2.0 * rmax
-        self._list_ref = None
-        self._list = None
+        self._lists: list[tuple[np.ndarray, np.ndarray, object]] = []  # (points, lattice, list), newest first
         self.counted: set[PairKey] | None = None
         self._counted_codes: tuple[set, int, np.ndarray] | None = None
 
@@ -250,18 +251,24 @@ class ContactGeometry:
         return arr.batch
 
     def _candidates(self, p0: np.ndarray, p1: np.ndarray):
-        """The broad-phase list, kept while no node has moved more than half its margin since it was made."""
+        """The broad-phase list, kept while no node has moved as far as the margin since it was made.
+
+        The list holds the pairs with a gap below ``cutoff + 2 margin``; two segments whose nodes have moved
+        less than ``margin`` each come closer by less than ``2 margin``, so no pair outside the list can have
+        come within the cutoff (a little less than the margin is allowed, for round-off).
+        """
         seg = self.segments
         pts = np.concatenate([p0, p1])
-        ref = self._list_ref
-        if (ref is not None and ref[0].shape == pts.shape and np.array_equal(ref[1], self.lattice)
-                and float(np.abs(pts - ref[0]).max(initial=0.0)) < 0.5 * self.margin):
-            return self._list
+        for i, (ref, lattice, listed) in enumerate(self._lists):
+            if ref.shape == pts.shape and np.array_equal(lattice, self.lattice):
+                d = pts - ref
+                if float(np.einsum("ij,ij->i", d, d).max(initial=0.0)) < (0.99 * self.margin) ** 2:
+                    if i:
+                        self._lists.insert(0, self._lists.pop(i))
+                    return listed
         rmax = float(seg.radius.max(initial=0.0))
         if self.compiled:  # a CandidateList
-            self._list = candidate_list(self, p0, p1, self.cutoff + 2.0 * rmax + 2.0 * self.margin)
-            self._list_ref = (pts.copy(), self.lattice.copy())
-            return self._list
+            return self._keep_list(pts, candidate_list(self, p0, p1, self.cutoff + 2.0 * rmax + 2.0 * self.margin))
         cands = candidate_pairs(p0, p1, self.lattice, self.cutoff + 2.0 * rmax + 2.0 * self.margin)
         if cands:
             ia = np.array([c[0] for c in cands])
@@ -282,9 +289,14 @@ class ContactGeometry:
         else:
             ia = ib = np.zeros(0, dtype=int)
             sv = np.zeros((0, 3))
-        self._list = (cands, ia, ib, sv)
-        self._list_ref = (pts.copy(), self.lattice.copy())
-        return self._list
+        return self._keep_list(pts, (cands, ia, ib, sv))
+
+    def _keep_list(self, pts: np.ndarray, listed):
+        """Remember a broad-phase list made at node positions ``pts``; the last few are kept (a line search's
+        trial far out needs its own list, and the next trial, back near the start, the one before)."""
+        self._lists.insert(0, (pts.copy(), self.lattice.copy(), listed))
+        del self._lists[self.LISTS_KEPT:]
+        return listed
 
     def canonical(self, a: int, b: int, shift: tuple[int, ...]) -> tuple[PairKey, bool]:
         """The listed form of pair (a, b, shift), and whether a and b were swapped."""

@@ -68,3 +68,26 @@ def test_at_size_uses_the_cache_and_a_bad_size_is_still_refused(cache_dir: Path)
     with pytest.raises(SimInputError):
         cache.relaxed_cell(-1.0, 0.2 * L)
     assert not cache_dir.exists() or not list(cache_dir.glob("jersey-cell-*.npz"))
+
+
+def test_a_size_where_the_curve_does_not_fit_is_remembered(cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The start of `sim relax` first tries the requested size: where the initial curve cannot be built the refusal
+    comes from the cache the next time (same error, same message), without computing the curve again."""
+    from knitrig.sim.cell import cell as cell_module
+    from knitrig.sim.errors import SimInputError
+
+    with pytest.raises(SimInputError) as first:
+        cache.relaxed_cell(0.38 * L, 0.22 * L)
+    assert "interlock" in str(first.value)
+    assert len(list(cache_dir.glob("jersey-cell-*.unfit.txt"))) == 1
+    assert not list(cache_dir.glob("jersey-cell-*.npz"))
+
+    def no_curve(*args, **kwargs):
+        raise AssertionError("the curve was computed again")
+
+    monkeypatch.setattr(cell_module, "jersey_nodes", no_curve)
+    with pytest.raises(SimInputError) as again:
+        cache.relaxed_cell(0.38 * L, 0.22 * L)
+    assert str(again.value) == str(first.value)
+    with pytest.raises(AssertionError, match="computed again"):  # without the cache the curve is computed
+        cache.relaxed_cell(0.38 * L, 0.22 * L, cache=False)

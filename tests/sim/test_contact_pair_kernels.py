@@ -194,3 +194,34 @@ def test_array_broad_phase_lists_the_same_pairs_in_the_same_order():
     yarn = cases[0][0]
     assert any(any(c[2]) and yarn.excluded(*c)
                for c in candidate_pairs(*yarn.endpoints(cell.x), cell.geometry.lattice, 1.5 * cell.diameter))
+
+
+@pytest.mark.parametrize("n_edges", [32, 64, 128])
+def test_direct_broad_phase_is_the_tree_list_pair_for_pair(monkeypatch, n_edges):
+    """The compiled one-pass broad phase (candidate_arrays.listed_pairs) against the tree path of
+    batch_terms.candidate_list: the same pairs, images and shift vectors in the same order, on the cell's
+    relaxed yarn (its seam, both lattice vectors) stretched and sheared, and on a closed ring."""
+    from knitrig.sim.cell.cell import JerseyCell
+    from knitrig.sim.contact import batch_terms
+
+    cell = JerseyCell(0.30 * 9.7e-3, 0.20 * 9.7e-3, n_edges=n_edges, relax=False)
+    ring = Rod(np.c_[np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)),
+                     np.sin(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.zeros(24)] * 1e-3,
+               Material(diameter=0.3e-3), closed=True)
+    ring_geo = ContactGeometry(SegmentSet(RodSystem([ring]), [0.15e-3], exclude=2), cutoff=0.6e-3)
+    rng = np.random.default_rng(n_edges)
+    seen = 0
+    for geo, x0 in ((cell.geometry, cell.x), (ring_geo, RodSystem([ring]).x0())):
+        for scale in (0.0, 1e-6, 3e-5):
+            x = x0 + scale * rng.standard_normal(x0.shape)
+            p0, p1 = geo.segments.endpoints(x)
+            reach = geo.cutoff + 2.0 * float(geo.segments.radius.max()) + 2.0 * geo.margin
+            direct = batch_terms.candidate_list(geo, p0, p1, reach)
+            monkeypatch.setattr(batch_terms, "listed_pairs", None)
+            tree = batch_terms.candidate_list(geo, p0, p1, reach)
+            monkeypatch.undo()
+            assert len(direct.ia) == len(tree.ia) > 10
+            for name in ("ia", "ib", "shifts", "sv", "dofs", "ra", "rb", "codes"):
+                assert np.array_equal(getattr(direct, name), getattr(tree, name)), name
+            seen += len(direct.ia)
+    assert seen > 500
