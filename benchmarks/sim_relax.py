@@ -6,7 +6,8 @@ included), in this order, one start at a time so that old and new see the same m
 - ``new, cell cold``: this checkout's ``knitrig sim relax`` with an empty cell cache (numba's compiled kernels
   already in their cache, as after the first use of an installation: the one-time compilation is timed on its
   own line);
-- ``new, cell cached``: the same command again (the relaxed initial cell read from the cache);
+- ``new, cell cached``: the same command again (the relaxed initial cell, and the sizes where the initial curve
+  does not fit, read from the cache);
 - ``new --gain adaptive``: the adaptive lambda, cell cached;
 - ``old``: with ``--old KNITRIG`` (the ``knitrig`` executable of another installation, e.g. the code of the
   day issue 17 was filed, commit 4515835, in its own virtual environment outside the checkout), the same
@@ -50,6 +51,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", metavar="KNITRIG", help="the old installation's knitrig executable")
     ap.add_argument("--old-label", default="4515835 (issue 17 filed)", help="what the old code is")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each cached / old command (the fastest is the "
+                    "figure; the median is shown beside it)")
     args = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from results_file import cpu_model, machine, write_section
@@ -57,7 +60,9 @@ def main() -> int:
     new = [sys.executable, "-m", "knitrig.rig.cli.main", "sim", "relax"]
     work = Path(tempfile.mkdtemp(prefix="knitrig-sim-relax-bench-"))
     kernels = work / "numba"
-    base_env = {k: v for k, v in os.environ.items() if k not in ("KNITRIG_CACHE", "NUMBA_CACHE_DIR")}
+    # PYTHONDONTWRITEBYTECODE dropped: an installation writes its bytecode on first use (both codes alike).
+    base_env = {k: v for k, v in os.environ.items()
+                if k not in ("KNITRIG_CACHE", "NUMBA_CACHE_DIR", "PYTHONDONTWRITEBYTECODE")}
     load_before = os.getloadavg()
 
     # The one-time compilation of the kernels into an empty numba cache.
@@ -71,26 +76,34 @@ def main() -> int:
     for i, (ax, ay, target) in enumerate(STARTS):
         size = ["--lx", f"{ax * L_MM:.4f}", "--ly", f"{ay * L_MM:.4f}", "--json"]
         env = {**base_env, "KNITRIG_CACHE": str(work / f"cells-{i}"), "NUMBA_CACHE_DIR": str(kernels)}
-        runs = [("new, cell cold", run(new + size, env)),
-                ("new, cell cached", run(new + size, env)),
-                ("new --gain adaptive, cell cached", run(new + size + ["--gain", "adaptive"], env))]
-        if args.old:
-            old_env = {**base_env, "KNITRIG_CACHE": str(work / f"old-{i}"), "NUMBA_CACHE_DIR": str(work / "old-numba")}
+        old_env = {**base_env, "KNITRIG_CACHE": str(work / f"old-{i}"), "NUMBA_CACHE_DIR": str(work / "old-numba")}
+        runs = {"new, cell cold": [run(new + size, env)]}
+        if args.old and i == 0:  # the old installation's kernels into their cache (and its bytecode written)
             run([args.old, "sim", "relax", "--lx", "3.0", "--ly", "2.0", "--max-steps", "1", "--json"], old_env)
-            runs.append((f"old {args.old_label}", run([args.old, "sim", "relax"] + size, old_env)))
-        for label, r in runs:
+        # Interleaved, so that a slow spell of the machine falls on both codes.
+        for _ in range(args.repeat):
+            runs.setdefault("new, cell cached", []).append(run(new + size, env))
+            runs.setdefault("new --gain adaptive, cell cached", []).append(
+                run(new + size + ["--gain", "adaptive"], env))
+            if args.old:
+                runs.setdefault(f"old {args.old_label}", []).append(run([args.old, "sim", "relax"] + size, old_env))
+        best = {}
+        for label, rs in runs.items():
+            walls = sorted(r["wall"] for r in rs)
+            best[label] = walls[0]
+            r = rs[0]
             at = r.get("rest") or {}
             rest = f"({at['lx_mm'] / L_MM:.4f} l, {at['ly_mm'] / L_MM:.4f} l)" if "lx_mm" in at else "-"
+            spread = f"{walls[0]:.1f}" if len(walls) == 1 else f"{walls[0]:.1f} (median {walls[len(walls) // 2]:.1f})"
             rows.append(f"| ({ax:.2f} l, {ay:.2f} l) | {label} | {r.get('converged')} | {r.get('increments')} | "
-                        f"{r['wall']:.1f} | {target:.0f} | {rest} |")
+                        f"{spread} | {target:.0f} | {rest} |")
             print(rows[-1], flush=True)
         if args.old:
-            new_wall = {label: r["wall"] for label, r in runs}
-            old_wall = runs[-1][1]["wall"]
-            ratio = old_wall / new_wall["new, cell cached"]
-            xeon = (f"; on the Xeon that is {ISSUE_OLD[i]:.0f} s / {ratio:.2f} = ~{ISSUE_OLD[i] / ratio:.0f} s "
+            old_wall = best[f"old {args.old_label}"]
+            ratio = old_wall / best["new, cell cached"]
+            xeon = (f"; on the Xeon that is {ISSUE_OLD[i]:.0f} s / {ratio:.2f} = ~{ISSUE_OLD[i] / ratio:.1f} s "
                     f"(target {target:.0f} s)" if ISSUE_OLD[i] else "")
-            rows.append(f"| | old / new | | | cell cold {old_wall / new_wall['new, cell cold']:.2f}x, "
+            rows.append(f"| | old / new (fastest runs) | | | cell cold {old_wall / best['new, cell cold']:.2f}x, "
                         f"cell cached {ratio:.2f}x{xeon} | | |")
     load_after = os.getloadavg()
     load = lambda v: ", ".join(f"{x:.1f}" for x in v)  # noqa: E731
@@ -102,7 +115,10 @@ def main() -> int:
         "per stitch, rest when f < 0.2 mN, at most 400 steps.",
         "",
         "Wall time of the whole command (a new process: imports, the cell's build, the relaxation, the JSON), "
-        "one run each, one start at a time.  The kernels were compiled once beforehand into their cache, as "
+        f"one start at a time; the cell-cold run once, the others {args.repeat} times each, interleaved (new, "
+        "adaptive, old, new, ...), the fastest given with the median beside it; Python writes its bytecode "
+        "(as an installation does on first use; this machine's shell sets PYTHONDONTWRITEBYTECODE, unset here).  "
+        "The kernels were compiled once beforehand into their cache, as "
         f"after an installation's first use: that compilation took {compile_wall:.1f} s (once per installation "
         "and machine, not per command).  The target is issue 17's, set on an Intel Xeon @ 2.00GHz; on another "
         "CPU the old / new ratio is the figure that carries over (the issue's own figures were 88, 65 and "

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from knitrig.sim.cache_location import cached_njit
 from knitrig.sim.contact.broad_phase import image_shifts
-from knitrig.sim.contact.pair_kernels import _closest_one
+from knitrig.sim.contact.pair_kernels import _closest_scalars
 
 
 def candidate_arrays(p0: np.ndarray, p1: np.ndarray, lattice: np.ndarray, cutoff: float
@@ -120,8 +120,6 @@ def _listed_pairs(p0, p1, vecs, shifts, zero, radius, rod, index, nseg, closed, 
     ib = np.empty(cap, dtype=np.int64)
     im = np.empty(cap, dtype=np.int64)
     count = 0
-    q0 = np.empty(3)
-    q1 = np.empty(3)
     for h in range(nimg):
         unshifted = True
         for i in range(dim):
@@ -157,10 +155,10 @@ def _listed_pairs(p0, p1, vecs, shifts, zero, radius, rod, index, nseg, closed, 
                                     same = False
                             if same and abs(index[b] + mult * n - index[a]) <= exclude:
                                 continue
-                for i in range(3):
-                    q0[i] = p0[b, i] + vecs[h, i]
-                    q1[i] = p1[b, i] + vecs[h, i]
-                dist = _closest_one(p0[a], p1[a], q0, q1)[5]
+                vx, vy, vz = vecs[h, 0], vecs[h, 1], vecs[h, 2]
+                dist = _closest_scalars(p0[a, 0], p0[a, 1], p0[a, 2], p1[a, 0], p1[a, 1], p1[a, 2],
+                                        p0[b, 0] + vx, p0[b, 1] + vy, p0[b, 2] + vz,
+                                        p1[b, 0] + vx, p1[b, 1] + vy, p1[b, 2] + vz)[7]
                 if not dist - rad[a] - rad[b] < screen:
                     continue
                 if count == cap:

@@ -35,14 +35,16 @@ def _clamp01(v):
     return 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
 
 
-def _closest_one(p0, p1, q0, q1):
-    """Scalar closest points (closest_points.closest_points, branch for branch)."""
-    e1 = p1 - p0
-    e2 = q1 - q0
-    r = p0 - q0
-    a = e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]
-    e = e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]
-    f = e2[0] * r[0] + e2[1] * r[1] + e2[2] * r[2]
+def _closest_scalars(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
+    """Scalar closest points (closest_points.closest_points, branch for branch) from the 12 coordinates:
+    ``s, t, free_s, free_t, w (3 numbers), |w|``.  Written on numbers, not small arrays: the narrow phase
+    calls it for every listed pair, and each temporary array would be an allocation."""
+    e1x, e1y, e1z = p1x - p0x, p1y - p0y, p1z - p0z
+    e2x, e2y, e2z = q1x - q0x, q1y - q0y, q1z - q0z
+    rx, ry, rz = p0x - q0x, p0y - q0y, p0z - q0z
+    a = e1x * e1x + e1y * e1y + e1z * e1z
+    e = e2x * e2x + e2y * e2y + e2z * e2z
+    f = e2x * rx + e2y * ry + e2z * rz
     eps = 1e-300
     free_s = False
     free_t = False
@@ -54,13 +56,13 @@ def _closest_one(p0, p1, q0, q1):
         t = _clamp01(f / e)
         free_t = 0.0 < f / e < 1.0
     else:
-        c = e1[0] * r[0] + e1[1] * r[1] + e1[2] * r[2]
+        c = e1x * rx + e1y * ry + e1z * rz
         if e <= eps:
             t = 0.0
             s = _clamp01(-c / a)
             free_s = 0.0 < -c / a < 1.0
         else:
-            b = e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2]
+            b = e1x * e2x + e1y * e2y + e1z * e2z
             denom = a * e - b * b
             if denom > PARALLEL_SIN2 * a * e:
                 s_raw = (b * f - c * e) / denom
@@ -77,8 +79,19 @@ def _closest_one(p0, p1, q0, q1):
             else:
                 t = t_raw
                 free_t = True
-    w = (p0 + s * e1) - (q0 + t * e2)
-    return s, t, free_s, free_t, w, math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    wx = (p0x + s * e1x) - (q0x + t * e2x)
+    wy = (p0y + s * e1y) - (q0y + t * e2y)
+    wz = (p0z + s * e1z) - (q0z + t * e2z)
+    return s, t, free_s, free_t, wx, wy, wz, math.sqrt(wx * wx + wy * wy + wz * wz)
+
+
+def _closest_one(p0, p1, q0, q1):
+    """:func:`_closest_scalars` of four points (3,), with ``w`` as an array."""
+    s, t, fs, ft, wx, wy, wz, d = _closest_scalars(p0[0], p0[1], p0[2], p1[0], p1[1], p1[2],
+                                                   q0[0], q0[1], q0[2], q1[0], q1[1], q1[2])
+    w = np.empty(3)
+    w[0], w[1], w[2] = wx, wy, wz
+    return s, t, fs, ft, w, d
 
 
 def _closest_points_batch(p0, p1, q0, q1):
@@ -229,10 +242,12 @@ def _closest_points_gathered(x, dofs, shift):
     free = np.zeros((n, 2), dtype=np.bool_)
     w = np.empty((n, 3))
     dist = np.empty(n)
-    p0, p1, q0, q1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for k in range(n):
-        _gather(x, dofs, shift, k, p0, p1, q0, q1)
-        s[k], t[k], free[k, 0], free[k, 1], w[k], dist[k] = _closest_one(p0, p1, q0, q1)
+        d = dofs[k]
+        sx, sy, sz = shift[k, 0], shift[k, 1], shift[k, 2]
+        s[k], t[k], free[k, 0], free[k, 1], w[k, 0], w[k, 1], w[k, 2], dist[k] = _closest_scalars(
+            x[d[0]], x[d[1]], x[d[2]], x[d[3]], x[d[4]], x[d[5]],
+            x[d[6]] + sx, x[d[7]] + sy, x[d[8]] + sz, x[d[9]] + sx, x[d[10]] + sy, x[d[11]] + sz)
     return s, t, free, w, dist
 
 
@@ -329,6 +344,7 @@ def _friction_local(x, dofs, shift, s, t, c0, u0, nrm, normal_force, mu, kt, ord
 
 if njit is not None:
     _clamp01 = njit(_clamp01)
+    _closest_scalars = njit(_closest_scalars)
     _closest_one = njit(_closest_one)
     _interp = njit(_interp)
     _mm = njit(_mm)
