@@ -183,8 +183,12 @@ def _announce_build(args) -> None:
 
     lx, ly = _size(args)
     kwargs = _cell_kwargs(args)
-    if (cache_dir() / f"jersey-cell-{cell_key(lx, ly, **kwargs)}.npz").is_file():
+    stem = cache_dir() / f"jersey-cell-{cell_key(lx, ly, **kwargs)}"
+    if stem.with_suffix(".npz").is_file():
         say(f"reading the relaxed cell {lx * 1e3:g} x {ly * 1e3:g} mm from the cache {cache_dir()} ...")
+    elif stem.with_suffix(".unfit.txt").is_file():
+        say(f"the initial curve does not fit {lx * 1e3:g} x {ly * 1e3:g} mm: starting from a cell of a nearby size "
+            f"where it does (cached in {cache_dir()} after its first build) and stretching it there, friction on ...")
     else:
         # measured 20-25 s for a 64-edge cell on a loaded 2-core Xeon @ 2.00GHz
         say(f"building the cell {lx * 1e3:g} x {ly * 1e3:g} mm (relaxing its initial curve without friction: "

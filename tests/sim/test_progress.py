@@ -188,3 +188,20 @@ def test_model_terminal_on_a_terminal_draws_one_bar_and_stdout_stays_json() -> N
     assert "\r\x1b[2Kmodel terminal: sampling the elastica curve [" in text
     # one bar redrawn in place: a single line end, after the last drawing (241/241)
     assert text.count("\n") == 1 and re.search(r"241/241 points [^\r]*\r?\n$", text)
+
+
+@pytest.mark.slow
+def test_sim_relax_says_when_the_start_is_built_elsewhere(tmp_path: Path) -> None:
+    """(0.38 l, 0.22 l) is a size where the initial curve does not fit: the first command finds that out and builds
+    a cell nearby; the second knows it from the cache and says where the start comes from."""
+    from knitrig.sim.cache_location import kernel_cache_dir
+
+    env = {**os.environ, "KNITRIG_CACHE": str(tmp_path / "cache"), "NUMBA_CACHE_DIR": str(kernel_cache_dir())}
+    cmd = [*KNITRIG, "sim", "relax", "--lx", "3.686", "--ly", "2.134", "--max-steps", "1", "--json"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=tmp_path)
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=tmp_path)
+    assert first.returncode == again.returncode == 1, (first.stderr, again.stderr)  # one step: not at rest
+    assert "knitrig: building the cell 3.686 x 2.134 mm" in first.stderr
+    assert "knitrig: the initial curve does not fit 3.686 x 2.134 mm: starting from a cell of a nearby size" \
+        in again.stderr
+    assert json.loads(first.stdout)["built_at_mm"] == json.loads(again.stdout)["built_at_mm"] != [3.686, 2.134]
