@@ -389,7 +389,10 @@ def _alias_bins(scale: np.ndarray, b1: np.ndarray, b2: np.ndarray, max_freq: flo
     """Bins (n, 2) where the harmonics just above the Nyquist frequency fold back (half-plane).
 
     Only the first band (up to ``max_freq`` cycles/px) matters: the harmonics beyond are too weak to
-    fake a peak, and folding all orders would cover every bin of the spectrum.
+    fake a peak, and folding all orders would cover every bin of the spectrum.  A fold within a bin of the
+    kx = 0 line is given with both signs: there the half plane a peak is reported in depends on a kx of
+    round-off size (a course of 9.5 px put the fold of its 5th harmonic at (+1e-6, -0.474) cycles/px and the
+    peak at (0, +0.474); taken for a clear peak, it doubled the course to 19 px).
     """
     n1 = int(max_freq / max(np.hypot(*b1), 1e-9) * 2) + 2
     n2 = int(max_freq / max(np.hypot(*b2), 1e-9) * 2) + 2
@@ -398,8 +401,9 @@ def _alias_bins(scale: np.ndarray, b1: np.ndarray, b2: np.ndarray, max_freq: flo
     q = q[(np.abs(q[:, 0]) <= max_freq) & (np.abs(q[:, 1]) <= max_freq)]
     outside = (np.abs(q[:, 0]) > 0.5) | (np.abs(q[:, 1]) > 0.5)
     folded = (q[outside] + 0.5) % 1.0 - 0.5
-    folded = np.where(folded[:, :1] < 0, -folded, folded)
-    return folded * scale
+    folded = np.where(folded[:, :1] < 0, -folded, folded) * scale
+    on_axis = np.abs(folded[:, 0]) < 1.0
+    return np.vstack([folded, -folded[on_axis]])
 
 
 def _coset_reps(p: int) -> list[tuple[int, int]]:
@@ -440,7 +444,10 @@ def grow_reciprocal(qs: np.ndarray, power: np.ndarray, shape: tuple[int, int], B
     for _ in range(10):
         c = np.linalg.solve(B.T, qs.T).T
         on = off_bins(c, B) < 0.25
-        alias = _alias_bins(scale, B[0], B[1])
+        # The folds of the lattice, not of the basis: counted in a long, skewed basis (the growth makes them)
+        # the low orders are missed, and their aliases (on the doubled cell's coset when a period is a
+        # half-integer in pixels) passed as clear peaks (a 9.5 px course grew to 19 px).
+        alias = _alias_bins(scale, *reduce_basis(B[0], B[1]))
         d2 = ((kx_ky[:, None, :] - alias[None, :, :]) ** 2).sum(axis=2).min(axis=1) if len(alias) else None
         if d2 is None:
             usable = weak_ok
