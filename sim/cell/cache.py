@@ -24,7 +24,7 @@ from pathlib import Path
 
 from knitrig.sim.cache_location import cache_dir
 from knitrig.sim.cell.cell import DIAMETER, MU, STITCH_LENGTH, YOUNGS_MODULUS, JerseyCell
-from knitrig.sim.errors import SimInputError
+from knitrig.sim.cell.geometry import CurveDoesNotFit
 
 log = logging.getLogger(__name__)
 
@@ -107,10 +107,10 @@ def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwa
         except OSError:
             message = ""
         if message:
-            raise SimInputError(message)
+            raise CurveDoesNotFit(message)
     try:
         cell = JerseyCell(lx, ly, mu=0.0, **kwargs)
-    except SimInputError as exc:
+    except CurveDoesNotFit as exc:  # not a bad parameter: those are refused before any curve is tried
         _write_unfit(unfit, str(exc))
         raise
     try:

@@ -24,6 +24,10 @@ from knitrig.sim.errors import SimInputError
 
 njit = cached_njit()
 
+
+class CurveDoesNotFit(SimInputError):
+    """No interlocked initial curve of the stitch length fits the cell (a property of the size and the thread)."""
+
 BULGE = 0.12  # a / lx
 NECK = 0.5  # e
 
@@ -104,7 +108,7 @@ def _crossing_gaps(lx: float, ly: float, b: float, c: float, k: float, m: int = 
 def _solve_b(lx: float, c: float, k: float, stitch_length: float) -> float:
     lo, hi = 1e-3 * stitch_length, 2 * stitch_length
     if _length(lx, lo, c, k) > stitch_length or _length(lx, hi, c, k) < stitch_length:
-        raise SimInputError(
+        raise CurveDoesNotFit(
             f"cell size lx={lx * 1e3:.3f} mm: a stitch of length {stitch_length * 1e3:.3f} mm cannot span it "
             "as interlocked loops; use lx between about 0.2 and 0.45 of the stitch length"
         )
@@ -119,8 +123,8 @@ def jersey_parameters(lx: float, ly: float, stitch_length: float, diameter: floa
 
     Raises
     ------
-    SimInputError
-        When no interlocked curve of that length fits the cell.
+    CurveDoesNotFit
+        When no interlocked curve of that length fits the cell (a SimInputError).
     """
     best = None
     for k in np.linspace(0.0, 1.0, 11):
@@ -129,7 +133,7 @@ def jersey_parameters(lx: float, ly: float, stitch_length: float, diameter: floa
         if gaps.size and (best is None or gaps.min() > best[0]):
             best = (gaps.min(), k)
     if best is None or best[0] <= 0.05 * diameter:
-        raise SimInputError(
+        raise CurveDoesNotFit(
             f"cell size ly={ly * 1e3:.3f} mm: the loops of successive rows do not interlock at lx="
             f"{lx * 1e3:.3f} mm; use a smaller ly (about 0.15-0.25 of the stitch length)"
         )
@@ -139,14 +143,14 @@ def jersey_parameters(lx: float, ly: float, stitch_length: float, diameter: floa
         b = _solve_b(lx, c, k, stitch_length)
         gaps = _crossing_gaps(lx, ly, b, c, k)
         if gaps.size == 0:
-            raise SimInputError(
+            raise CurveDoesNotFit(
                 f"cell size ly={ly * 1e3:.3f} mm: the loops of successive rows do not interlock at lx="
                 f"{lx * 1e3:.3f} mm; use a smaller ly (about 0.15-0.25 of the stitch length)"
             )
         if gaps.min() >= 1.05 * diameter:
             return b, c, k
         c *= 1.1 * diameter / gaps.min()
-    raise SimInputError(f"cell {lx * 1e3:.3f} x {ly * 1e3:.3f} mm: no initial curve keeps the threads apart")
+    raise CurveDoesNotFit(f"cell {lx * 1e3:.3f} x {ly * 1e3:.3f} mm: no initial curve keeps the threads apart")
 
 
 def jersey_nodes(lx: float, ly: float, stitch_length: float, diameter: float, n_edges: int) -> np.ndarray:

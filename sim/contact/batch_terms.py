@@ -85,16 +85,18 @@ def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float) -> Ca
     """The broad-phase list of ContactGeometry._candidates, from arrays.
 
     Pairs of thread neighbours are dropped, then those farther apart than ``reach - 2 rmax`` (the screen by
-    the true segment distance of the list form).  The screen is what fixes the list: a pair near the
-    midpoints' bound of the tree query is far outside it, so the direct pass and the tree give the same list.
+    the true segment distance of the list form).  The screen is what fixes the list: a pair can reach the
+    midpoints' bound of the tree query only at the screen's edge (collinear segments of the longest length end
+    to end), where the two forms may differ by that pair; either list holds every pair that can come within
+    the cutoff before it is rebuilt, and the pairs near the cutoff come out the same, in the same order.
     """
     seg = geometry.segments
     lattice = geometry.lattice
     screen = geometry.cutoff + 2.0 * geometry.margin
     if listed_pairs is not None and len(seg) * 3 ** len(lattice) <= DIRECT_PAIRS:
         table = getattr(geometry, "_segment_table", None)
-        if table is None or table[0] is not seg:
-            table = geometry._segment_table = (seg, *segment_table(seg))
+        if table is None or table[0] is not seg or table[1] != len(lattice):
+            table = geometry._segment_table = (seg, len(lattice), *segment_table(seg, len(lattice)))
         images = image_shifts(len(lattice))
         table_shifts = np.array(images, dtype=np.int64).reshape(len(images), len(lattice))
         vecs = table_shifts.astype(float) @ lattice if len(lattice) else np.zeros((1, 3))
@@ -102,7 +104,7 @@ def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float) -> Ca
         radius = 2.0 * float(half.max(initial=0.0)) + reach
         zero = (len(table_shifts) - 1) // 2 if len(lattice) else 0
         ia, ib, img = listed_pairs(np.ascontiguousarray(p0), np.ascontiguousarray(p1), np.ascontiguousarray(vecs),
-                                   table_shifts, zero, radius, *table[1:], int(seg.exclude), seg.radius, screen)
+                                   table_shifts, zero, radius, *table[2:], int(seg.exclude), seg.radius, screen)
         shifts, sv = table_shifts[img], vecs[img].reshape(-1, 3)
     else:
         ia, ib, shifts = candidate_arrays(p0, p1, lattice, reach)
@@ -114,9 +116,7 @@ def candidate_list(geometry, p0: np.ndarray, p1: np.ndarray, reach: float) -> Ca
             dist = closest_distances(p0[ia], p1[ia], p0[ib] + sv, p1[ib] + sv)
             near = dist - seg.radius[ia] - seg.radius[ib] < screen
             ia, ib, sv, shifts = ia[near], ib[near], sv[near], shifts[near]
-    shifts = shifts.reshape(len(ia), len(lattice))
-    if len(lattice) and len(ia) and np.abs(shifts).max() >= CODE_BASE // 2:
-        raise AssertionError(f"image shift {np.abs(shifts).max()} beyond the pair codes' range")
+    shifts = shifts.reshape(len(ia), len(lattice))  # images in {-1, 0, 1}: within the pair codes' range
     return CandidateList(ia, ib, shifts, np.ascontiguousarray(sv), pair_dofs(seg, ia, ib),
                          seg.radius[ia], seg.radius[ib], pair_codes(ia, ib, shifts, len(seg)))
 
@@ -211,7 +211,7 @@ def neighbour_table(seg) -> tuple[np.ndarray, np.ndarray]:
 def _duplicates(a, b, shift, s, t, nb, inc, m):
     """The rule of ``ContactGeometry._mark_duplicates`` on arrays (pairs in dict order): True where marked."""
     n, dim = shift.shape
-    big = 1024
+    big = CODE_BASE
     codes = np.empty(n, dtype=np.int64)
     for k in range(n):
         c = a[k] * m + b[k]

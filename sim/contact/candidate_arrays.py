@@ -89,16 +89,15 @@ def excluded_mask(seg, ia: np.ndarray, ib: np.ndarray, shifts: np.ndarray) -> np
     return out
 
 
-def segment_table(seg) -> tuple[np.ndarray, ...]:
-    """Per-segment arrays for :func:`listed_pairs`: rod, index along it, its rod's segment count, closed flag,
-    and periodicity vector (zeros for a rod that is not periodic)."""
+def segment_table(seg, dim: int) -> tuple[np.ndarray, ...]:
+    """Per-segment arrays for :func:`listed_pairs` with ``dim`` lattice vectors: rod, index along it, its rod's
+    segment count, closed flag, and periodicity vector (zeros for a rod that is not periodic), (m, dim)."""
     m = len(seg)
-    dim = len(next(iter(seg.periodic_rods.values()), ()))
     nseg = np.array([seg.n_segments[int(k)] for k in seg.rod], dtype=np.int64).reshape(m)
     closed = np.array([seg.system.rods[int(k)].closed for k in seg.rod], dtype=np.bool_).reshape(m)
     per = np.zeros((m, dim), dtype=np.int64)
     for i, k in enumerate(seg.rod.tolist()):
-        if k in seg.periodic_rods:
+        if k in seg.periodic_rods and len(seg.periodic_rods[k]) == dim:
             per[i] = seg.periodic_rods[k]
     return seg.rod.astype(np.int64), seg.index.astype(np.int64), nseg, closed, per
 

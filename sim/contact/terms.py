@@ -104,9 +104,11 @@ class ContactGeometry:
         self.cutoff = 2.0 * rmax if cutoff is None else float(cutoff)
         self._cache_x: np.ndarray | None = None
         self._cache_lattice: np.ndarray | None = None
-        self._cache: dict[PairKey, PairGeometry] = {}
+        self._cache_path: bool | None = None  # which path (compiled or not) made the cached evaluation
+        self._cache: dict[PairKey, PairGeometry] = {}  # the numpy path's; the compiled one keeps _arrays
         self.margin = 2.0 * rmax
-        self._lists: list[tuple[np.ndarray, np.ndarray, object]] = []  # (points, lattice, list), newest first
+        # (points, lattice, compiled, list), newest first; a list is the form of the path that made it
+        self._lists: list[tuple[np.ndarray, np.ndarray, bool, object]] = []
         self.counted: set[PairKey] | None = None
         self._counted_codes: tuple[set, int, np.ndarray] | None = None
 
@@ -160,12 +162,14 @@ class ContactGeometry:
         return PairGeometry(key, dofs, sv, cp, gap, grad, hess)
 
     def _cached(self, x: np.ndarray) -> bool:
-        return (self._cache_x is not None and self._cache_x.shape == x.shape and np.array_equal(self._cache_x, x)
-                and np.array_equal(self._cache_lattice, self.lattice))
+        """Whether the last evaluation (on the present path: ``compiled`` may be switched) was at ``x``."""
+        return (self._cache_x is not None and self._cache_path == self.compiled and self._cache_x.shape == x.shape
+                and np.array_equal(self._cache_x, x) and np.array_equal(self._cache_lattice, self.lattice))
 
     def _remember(self, x: np.ndarray) -> None:
         self._cache_x = x.copy()
         self._cache_lattice = self.lattice.copy()
+        self._cache_path = self.compiled
 
     def evaluate(self, x: np.ndarray) -> dict[PairKey, PairGeometry]:
         """All candidate pairs within the cutoff in configuration ``x``, duplicates marked ``kept=False``."""
@@ -259,8 +263,8 @@ class ContactGeometry:
         """
         seg = self.segments
         pts = np.concatenate([p0, p1])
-        for i, (ref, lattice, listed) in enumerate(self._lists):
-            if ref.shape == pts.shape and np.array_equal(lattice, self.lattice):
+        for i, (ref, lattice, compiled, listed) in enumerate(self._lists):
+            if compiled == self.compiled and ref.shape == pts.shape and np.array_equal(lattice, self.lattice):
                 d = pts - ref
                 if float(np.einsum("ij,ij->i", d, d).max(initial=0.0)) < (0.99 * self.margin) ** 2:
                     if i:
@@ -294,7 +298,7 @@ class ContactGeometry:
     def _keep_list(self, pts: np.ndarray, listed):
         """Remember a broad-phase list made at node positions ``pts``; the last few are kept (a line search's
         trial far out needs its own list, and the next trial, back near the start, the one before)."""
-        self._lists.insert(0, (pts.copy(), self.lattice.copy(), listed))
+        self._lists.insert(0, (pts.copy(), self.lattice.copy(), self.compiled, listed))
         del self._lists[self.LISTS_KEPT:]
         return listed
 

@@ -67,7 +67,8 @@ def test_at_size_uses_the_cache_and_a_bad_size_is_still_refused(cache_dir: Path)
 
     with pytest.raises(SimInputError):
         cache.relaxed_cell(-1.0, 0.2 * L)
-    assert not cache_dir.exists() or not list(cache_dir.glob("jersey-cell-*.npz"))
+    # a bad parameter is not a size where the curve does not fit: nothing is remembered of it
+    assert not cache_dir.exists() or not list(cache_dir.glob("jersey-cell-*"))
 
 
 def test_a_size_where_the_curve_does_not_fit_is_remembered(cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:

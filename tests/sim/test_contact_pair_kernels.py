@@ -209,9 +209,14 @@ def test_direct_broad_phase_is_the_tree_list_pair_for_pair(monkeypatch, n_edges)
                      np.sin(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.zeros(24)] * 1e-3,
                Material(diameter=0.3e-3), closed=True)
     ring_geo = ContactGeometry(SegmentSet(RodSystem([ring]), [0.15e-3], exclude=2), cutoff=0.6e-3)
+    # a lattice without a periodic rod (as kernel_warmup builds): the segment table must still span the lattice
+    zs = np.linspace(0.0, 9e-3, 10)
+    column = RodSystem([Rod(np.c_[0 * zs, 0 * zs, zs], Material(diameter=0.3e-3))])
+    column_geo = ContactGeometry(SegmentSet(column, [0.15e-3], exclude=2), lattice=[[0.0, 0.25e-3, 4.5e-3]],
+                                 cutoff=0.6e-3)
     rng = np.random.default_rng(n_edges)
     seen = 0
-    for geo, x0 in ((cell.geometry, cell.x), (ring_geo, RodSystem([ring]).x0())):
+    for geo, x0 in ((cell.geometry, cell.x), (ring_geo, RodSystem([ring]).x0()), (column_geo, column.x0())):
         for scale in (0.0, 1e-6, 3e-5):
             x = x0 + scale * rng.standard_normal(x0.shape)
             p0, p1 = geo.segments.endpoints(x)
@@ -225,3 +230,20 @@ def test_direct_broad_phase_is_the_tree_list_pair_for_pair(monkeypatch, n_edges)
                 assert np.array_equal(getattr(direct, name), getattr(tree, name)), name
             seen += len(direct.ia)
     assert seen > 500
+
+
+def test_switching_the_path_of_a_geometry_gives_that_paths_pairs():
+    """``compiled`` is a public attribute: after it is switched the evaluation and the broad-phase list of the
+    other path are not reused (they have another form), at the same configuration or a new one."""
+    rng = np.random.default_rng(4)
+    system, d = crossed_rods(rng)
+    geo = build(system, d, True, 0.0)[0]
+    x = system.x0() + rng.normal(scale=2e-7, size=system.ndof)
+    fast = geo.evaluate(x)
+    geo.compiled = False
+    for y in (x, x + 1e-9):
+        ref = geo.evaluate(y)
+        assert list(ref) == list(fast) and len(ref) >= 2
+        assert [pg.kept for pg in ref.values()] == [pg.kept for pg in fast.values()]
+    geo.compiled = True
+    assert list(geo.evaluate(x + 2e-9)) == list(fast)
