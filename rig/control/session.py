@@ -37,6 +37,12 @@ from knitrig.rig.errors import KnitrigError
 from knitrig.rig.roles import Camera, ForceReading, ForceSensor, Stage, StageStatus
 from knitrig.rig.runs.runfile import PHASE_CODES, STATE_CODES, FrameSpec, RunFile
 
+# A stored (binned) frame keeps at least this many pixels per period.  Measured on 2 x 2-binned renders of a Jersey
+# (analysis.periodicity.render_jersey, 1280 x 1024, courses of 16-26 px): the re-measure of the binned frame was
+# wrong (a doubled course or wale) in 7 of 63 frames, all with binned periods of 8.25-11.5 px (half-integers among
+# them), none at 12 px or more.
+STORED_PERIOD_MIN_PX = 12.0
+
 log = logging.getLogger("knitrig.control")
 
 # (lx, ly, lx_sigma, ly_sigma), m, from one frame; or a Look (with lattice_found and quality)
@@ -292,7 +298,7 @@ class Session:
             if frames is None and self.camera is not None:
                 first = self.camera.grab()
                 h, w = np.asarray(first.image).shape[:2]
-                frames = self.frames = FrameSpec(h, w, binning=2 if max(h, w) > 400 else 1,
+                frames = self.frames = FrameSpec(h, w, binning=self._stored_binning(first.image),
                                                  pixel_mm=self.settings.pixel_mm)
             previous = self.runs[-1] if self.runs else self._earlier[0]
             meta = {**self.metadata, **dict(extra_metadata or {}), "protocol": protocol,
@@ -305,6 +311,25 @@ class Session:
         self.last_look = None  # tracking starts afresh with each segment
         self.disagreements = []
         self.machine.to("armed", reason)
+
+    def _stored_binning(self, image: Any) -> int:
+        """2 x 2 binning of the stored frames for a large frame, unless the fabric's shorter period in the first
+        frame would fall below STORED_PERIOD_MIN_PX once binned: a stored frame must still show its lattice
+        (the default mock's 1.9 mm courses are 9.5 px at 0.2 mm/px, 4.75 px binned, and a re-measure of the
+        stored frame answered four courses)."""
+        h, w = np.asarray(image).shape[:2]
+        if max(h, w) <= 400:
+            return 1
+        if self.measure is None or not self.settings.pixel_mm:
+            return 2
+        try:
+            look = self.measure(image)
+        except Exception:  # noqa: BLE001 - a frame the measurement refuses keeps the default
+            return 2
+        if not look.lattice_found:
+            return 2
+        shorter_px = min(look.lx, look.ly) * 1e3 / self.settings.pixel_mm
+        return 2 if shorter_px / 2 >= STORED_PERIOD_MIN_PX else 1
 
     def continue_from(self, run_id: str, segment: int) -> None:
         """Link the next segment to run ``run_id`` (segment number ``segment``), made by an earlier session
