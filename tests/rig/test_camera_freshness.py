@@ -166,18 +166,23 @@ def test_stored_frames_are_re_measured_at_their_stored_scale(
         knitrig_open_rig, knitrig_profile_factory, knitrig_session, capsys) -> None:
     import json
 
+    import h5py
+
     from knitrig.rig.cli.main import main
 
+    # 0.1 mm per camera pixel: periods of ~40 px, ~20 px binned, so the session bins the stored frames 2 x 2
     profile = fast_camera_profile(knitrig_profile_factory, **{"camera.width_px": 640, "camera.height_px": 512,
-                                                              "camera.pixel_mm": 0.2})
+                                                              "camera.pixel_mm": 0.1})
     rig = knitrig_open_rig(profile)
     session = knitrig_session(rig, **FAST)
     out = relax(session, RelaxPlan(start=(0.210, 0.190), max_step=10e-3))
     looks = looks_of(out.run_file)
+    with h5py.File(out.run_file, "r") as f:
+        assert f["frames/image"].attrs["binning"] == 2 and f["frames/image"].shape[1:] == (256, 320)
     capsys.readouterr()
     assert main(["periodicity", f"{out.run_file}:-1", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
-    assert rec["pixel_mm"] == pytest.approx(0.4)  # 0.2 mm per camera pixel, binned 2 x 2
+    assert rec["pixel_mm"] == pytest.approx(0.2)  # 0.1 mm per camera pixel, binned 2 x 2
     # the stored (binned) frame gives the live measurement's periods, in mm
     assert rec["lx_mm"] == pytest.approx(looks["lx"][-1] * 1e3, rel=0.02)
     assert rec["ly_mm"] == pytest.approx(looks["ly"][-1] * 1e3, rel=0.02)
