@@ -242,7 +242,7 @@ def der_fabric_from_profile(profile: Any, threaded: bool = True, cache: bool = T
     ImportError
         ``knitrig.sim.cell`` is not available.
     """
-    from knitrig.sim.cell.cache import cache_dir, cell_key, relaxed_cell
+    from knitrig.sim.cell.cache import cache_dir, cell_path, relaxed_cell
     from knitrig.sim.errors import SimConvergenceError, SimInputError
 
     th = profile.thread
@@ -252,8 +252,8 @@ def der_fabric_from_profile(profile: Any, threaded: bool = True, cache: bool = T
     # A size whose cell is cached is taken first (in START_FRACTIONS order): the sizes before it did not fit
     # when it was built, and trying them again costs tens of seconds on every command.
     def cached_at(fraction: tuple[float, float]) -> bool:
-        key = cell_key(fraction[0] * ell, fraction[1] * ell, stitch_length=ell, diameter=d, youngs_modulus=E)
-        return (cache_dir() / f"jersey-cell-{key}.npz").is_file()
+        return cell_path(fraction[0] * ell, fraction[1] * ell, stitch_length=ell, diameter=d,
+                         youngs_modulus=E).is_file()
 
     hit = next((fr for fr in START_FRACTIONS if cached_at(fr)), None) if cache else None
     cached = hit is not None

@@ -64,6 +64,17 @@ def cell_key(lx: float, ly: float, stitch_length: float = STITCH_LENGTH, diamete
     return hashlib.sha256(repr(params).encode()).hexdigest()[:20]
 
 
+def cell_path(lx: float, ly: float, **kwargs) -> Path:
+    """The cache file of the relaxed cell with these parameters (those of :func:`cell_key`); beside it,
+    :func:`unfit_path` records a size where the initial curve does not fit."""
+    return cache_dir() / f"jersey-cell-{cell_key(lx, ly, **kwargs)}.npz"
+
+
+def unfit_path(lx: float, ly: float, **kwargs) -> Path:
+    """The cache's record that the initial curve does not fit these parameters (the refusal's message)."""
+    return cell_path(lx, ly, **kwargs).with_suffix(".unfit.txt")
+
+
 def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwargs) -> JerseyCell:
     """``JerseyCell(lx, ly, mu=mu, **kwargs)`` (relaxed initial curve, friction springs anchored), from the
     on-disk cache when it holds that state, else computed and stored there.
@@ -90,7 +101,7 @@ def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwa
     kwargs.pop("relax", None)
     if not cache:
         return JerseyCell(lx, ly, mu=mu, **kwargs)
-    path = cache_dir() / f"jersey-cell-{cell_key(lx, ly, **kwargs)}.npz"
+    path = cell_path(lx, ly, **kwargs)
     if path.is_file():
         try:
             cell = JerseyCell.load(path)
@@ -100,7 +111,7 @@ def relaxed_cell(lx: float, ly: float, mu: float = MU, cache: bool = True, **kwa
             return _with_friction(cell, mu)
     # A size where the initial curve does not fit is remembered too: finding that out takes a cached start
     # (which tries the requested size first) ~0.3 s per size.
-    unfit = path.with_suffix(".unfit.txt")
+    unfit = unfit_path(lx, ly, **kwargs)
     if unfit.is_file():
         try:
             message = unfit.read_text(encoding="utf-8")

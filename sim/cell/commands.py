@@ -179,14 +179,13 @@ def _announce_build(args) -> None:
         # reading a saved state takes well under a second: nothing to announce, and a bad file's error stays the
         # only line on stderr
         return
-    from knitrig.sim.cell.cache import cache_dir, cell_key
+    from knitrig.sim.cell.cache import cache_dir, cell_path, unfit_path
 
     lx, ly = _size(args)
     kwargs = _cell_kwargs(args)
-    stem = cache_dir() / f"jersey-cell-{cell_key(lx, ly, **kwargs)}"
-    if stem.with_suffix(".npz").is_file():
+    if cell_path(lx, ly, **kwargs).is_file():
         say(f"reading the relaxed cell {lx * 1e3:g} x {ly * 1e3:g} mm from the cache {cache_dir()} ...")
-    elif stem.with_suffix(".unfit.txt").is_file():
+    elif unfit_path(lx, ly, **kwargs).is_file():
         say(f"the initial curve does not fit {lx * 1e3:g} x {ly * 1e3:g} mm: starting from a cell of a nearby size "
             f"where it does (cached in {cache_dir()} after its first build) and stretching it there, friction on ...")
     else:

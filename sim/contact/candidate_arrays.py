@@ -120,10 +120,7 @@ def _listed_pairs(p0, p1, vecs, shifts, zero, radius, rod, index, nseg, closed, 
     im = np.empty(cap, dtype=np.int64)
     count = 0
     for h in range(nimg):
-        unshifted = True
-        for i in range(dim):
-            if shifts[h, i] != 0:
-                unshifted = False
+        unshifted = h == zero  # image ``zero`` is the cell itself (image_shifts' middle entry)
         for b in range(m):
             mbx, mby, mbz = mid[b, 0] + vecs[h, 0], mid[b, 1] + vecs[h, 1], mid[b, 2] + vecs[h, 2]
             for a in range(b + 1 if h > zero else b):  # listed once: a < b, or a == b in a later image

@@ -3,10 +3,10 @@
 Each kernel is the batch form of a scalar reference that stays in use elsewhere and against which the tests
 compare it to round-off:
 
-- :func:`closest_points_batch`: :func:`knitrig.sim.contact.closest_points.closest_points` (the same branches);
-- :func:`distance_derivatives_batch`: :func:`knitrig.sim.contact.closest_points.distance_derivatives`;
-- :func:`closest_points_gathered`, :func:`distance_derivatives_gathered`: the same two, reading the endpoints
-  from the DOF vector (pair DOF indices and image shift vectors) instead of from gathered copies;
+- :func:`closest_points_gathered`: :func:`knitrig.sim.contact.closest_points.closest_points` (the same branches)
+  of the pairs at given DOF indices of the DOF vector, the second segment moved by its image's shift vector;
+- :func:`distance_derivatives_gathered`: :func:`knitrig.sim.contact.closest_points.distance_derivatives` of the
+  same (its closest points are those of :func:`closest_points_gathered`, bit for bit);
 - :func:`penalty_energy`: the energy of :func:`normal_local` without its derivatives (the line search's);
 - :func:`normal_local`: the per-pair gradient and Hessian of
   :class:`knitrig.sim.contact.terms.NormalContact` (cubic penalty of :mod:`knitrig.sim.contact.normal_law`);
@@ -92,18 +92,6 @@ def _closest_one(p0, p1, q0, q1):
     w = np.empty(3)
     w[0], w[1], w[2] = wx, wy, wz
     return s, t, fs, ft, w, d
-
-
-def _closest_points_batch(p0, p1, q0, q1):
-    n = p0.shape[0]
-    s = np.empty(n)
-    t = np.empty(n)
-    free = np.zeros((n, 2), dtype=np.bool_)
-    w = np.empty((n, 3))
-    dist = np.empty(n)
-    for k in range(n):
-        s[k], t[k], free[k, 0], free[k, 1], w[k], dist[k] = _closest_one(p0[k], p1[k], q0[k], q1[k])
-    return s, t, free, w, dist
 
 
 def _interp(s, t):
@@ -210,21 +198,6 @@ def _derivatives_one(p0, p1, q0, q1):
     return s, t, fs, ft, w, d, grad, hess
 
 
-def _distance_derivatives_batch(p0, p1, q0, q1):
-    n = p0.shape[0]
-    s_out = np.empty(n)
-    t_out = np.empty(n)
-    free = np.zeros((n, 2), dtype=np.bool_)
-    w_out = np.empty((n, 3))
-    dist = np.empty(n)
-    grad = np.empty((n, 12))
-    hess = np.empty((n, 12, 12))
-    for k in range(n):
-        s_out[k], t_out[k], free[k, 0], free[k, 1], w_out[k], dist[k], grad[k], hess[k] = _derivatives_one(
-            p0[k], p1[k], q0[k], q1[k])
-    return s_out, t_out, free, w_out, dist, grad, hess
-
-
 def _gather(x, dofs, shift, k, p0, p1, q0, q1):
     """The endpoints of listed pair k from the DOF vector, the second segment moved to its image."""
     for c in range(3):
@@ -235,7 +208,8 @@ def _gather(x, dofs, shift, k, p0, p1, q0, q1):
 
 
 def _closest_points_gathered(x, dofs, shift):
-    """:func:`closest_points_batch` of the pairs at ``dofs`` (n, 12) of ``x``, image shift vectors (n, 3)."""
+    """Closest points ``s, t, free (n, 2), w (n, 3), dist`` of the pairs at ``dofs`` (n, 12) of ``x`` [m], the
+    second segment moved by the image shift vectors ``shift`` (n, 3) [m]."""
     n = dofs.shape[0]
     s = np.empty(n)
     t = np.empty(n)
@@ -252,7 +226,7 @@ def _closest_points_gathered(x, dofs, shift):
 
 
 def _distance_derivatives_gathered(x, dofs, shift):
-    """:func:`distance_derivatives_batch` of the pairs at ``dofs`` (n, 12) of ``x``, shift vectors (n, 3)."""
+    """:func:`closest_points_gathered` with the gradient (n, 12) and Hessian (n, 12, 12) [1/m] of the distances."""
     n = dofs.shape[0]
     s_out = np.empty(n)
     t_out = np.empty(n)
@@ -353,16 +327,13 @@ if njit is not None:
     _tmv = njit(_tmv)
     _derivatives_one = njit(_derivatives_one)
     _gather = njit(_gather)
-    closest_points_batch = njit(_closest_points_batch)
-    distance_derivatives_batch = njit(_distance_derivatives_batch)
     closest_points_gathered = njit(_closest_points_gathered)
     distance_derivatives_gathered = njit(_distance_derivatives_gathered)
     penalty_energy = njit(_penalty_energy)
     normal_local = njit(_normal_local)
     friction_local = njit(_friction_local)
 else:  # pragma: no cover
-    closest_points_batch = distance_derivatives_batch = normal_local = friction_local = None
-    closest_points_gathered = distance_derivatives_gathered = penalty_energy = None
+    closest_points_gathered = distance_derivatives_gathered = penalty_energy = normal_local = friction_local = None
 
 
 def scatter_gradient(ndof: int, dofs: np.ndarray, local: np.ndarray) -> np.ndarray:

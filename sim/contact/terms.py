@@ -270,10 +270,10 @@ class ContactGeometry:
                     if i:
                         self._lists.insert(0, self._lists.pop(i))
                     return listed
-        rmax = float(seg.radius.max(initial=0.0))
+        reach = self.cutoff + 2.0 * float(seg.radius.max(initial=0.0)) + 2.0 * self.margin
         if self.compiled:  # a CandidateList
-            return self._keep_list(pts, candidate_list(self, p0, p1, self.cutoff + 2.0 * rmax + 2.0 * self.margin))
-        cands = candidate_pairs(p0, p1, self.lattice, self.cutoff + 2.0 * rmax + 2.0 * self.margin)
+            return self._keep_list(pts, candidate_list(self, p0, p1, reach))
+        cands = candidate_pairs(p0, p1, self.lattice, reach)
         if cands:
             ia = np.array([c[0] for c in cands])
             ib = np.array([c[1] for c in cands])

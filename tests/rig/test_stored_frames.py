@@ -36,13 +36,16 @@ def test_the_stored_frame_is_binned_only_when_its_lattice_survives(lx, ly, binni
     assert min(res.lx_px, res.ly_px) >= (STORED_PERIOD_MIN_PX if b == 2 else 5.0)
 
 
-def test_binning_the_frames_that_are_kept_whole_would_lose_their_lattice() -> None:
-    """Why STORED_PERIOD_MIN_PX: the frames kept whole above (a course of 23 px, 11.5 px binned) are re-measured
-    wrong once binned; the threshold is not a margin on a case that works."""
+@pytest.mark.xfail(strict=True, reason=(
+    "why STORED_PERIOD_MIN_PX is 12 px: a 2 x 2-binned Jersey frame with an 11.5 px course (23 px whole) is "
+    "re-measured as 23 px binned, twice the course; when the search resolves it this passes, and the threshold "
+    "can come down"))
+def test_a_binned_frame_below_the_threshold_gives_its_lattice() -> None:
     img = render_jersey([48.0, 0.0], [0.0, 23.0], (1024, 1280), origin_px=(0.0, 0.0), seed=0).astype(float)
     binned = np.clip(np.rint(img.reshape(512, 2, 640, 2).mean(axis=(1, 3))), 0, 255).astype(np.uint8)
     res = measure_periodicity(binned)
-    assert not (res.lattice_found and res.ly_px * 2 == pytest.approx(23.0, rel=1e-3))
+    assert res.lattice_found, res.reason
+    assert (res.lx_px * 2, res.ly_px * 2) == (pytest.approx(48.0, rel=1e-3), pytest.approx(23.0, rel=1e-3))
 
 
 def test_small_frames_are_kept_whole_and_without_a_measurement_binned() -> None:

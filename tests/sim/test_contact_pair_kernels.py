@@ -13,9 +13,7 @@ import pytest
 from knitrig.sim.contact.closest_points import closest_points, distance_derivatives
 from knitrig.sim.contact.normal_law import CubicPenalty
 from knitrig.sim.contact.pair_kernels import (
-    closest_points_batch,
     closest_points_gathered,
-    distance_derivatives_batch,
     distance_derivatives_gathered,
     normal_local,
     penalty_energy,
@@ -49,12 +47,20 @@ def special_pairs():
     ]
 
 
+def as_dof_vector(p0, p1, q0, q1):
+    """Pairs of segments (n, 3 each) as the kernels take them: a DOF vector, each pair's 12 DOF indices and zero
+    image shifts."""
+    n = len(p0)
+    x = np.concatenate([p0, p1, q0, q1], axis=1).ravel()
+    return x, np.arange(12 * n, dtype=np.int64).reshape(n, 12), np.zeros((n, 3))
+
+
 def test_batch_closest_points_and_derivatives_match_the_scalar_reference():
     rng = np.random.default_rng(7)
     pairs = [tuple(rng.normal(size=(4, 3))) for _ in range(200)] + special_pairs()
     p0, p1, q0, q1 = (np.array([p[i] for p in pairs], dtype=float) for i in range(4))
-    s, t, free, w, dist = closest_points_batch(p0, p1, q0, q1)
-    s2, t2, free2, w2, dist2, grad, hess = distance_derivatives_batch(p0, p1, q0, q1)
+    s, t, free, w, dist = closest_points_gathered(*as_dof_vector(p0, p1, q0, q1))
+    s2, t2, free2, w2, dist2, grad, hess = distance_derivatives_gathered(*as_dof_vector(p0, p1, q0, q1))
     n_both_free = 0
     for k, pair in enumerate(pairs):
         cp = closest_points(*pair)
@@ -69,21 +75,24 @@ def test_batch_closest_points_and_derivatives_match_the_scalar_reference():
     assert n_both_free > 20  # the implicit-function branch of the Hessian is exercised
 
 
-def test_gathered_kernels_and_the_energy_alone_are_the_batch_kernels_bit_for_bit():
-    """The compiled geometry reads the endpoints from the DOF vector, and the line search takes the penalty energy
-    without its derivatives: the results must be those of the batch kernels exactly (a solve whose energy moved by
-    an ulp can end elsewhere: the stick-slip end point follows round-off), not only to round-off."""
+def test_shifted_images_and_the_energy_alone_are_the_same_arithmetic_bit_for_bit():
+    """The kernels move the second segment to its image themselves, and the line search takes the penalty energy
+    without its derivatives: the results must be those of the image moved beforehand and of the full local terms
+    exactly (a solve whose energy moved by an ulp can end elsewhere: the stick-slip end point follows round-off),
+    not only to round-off; and the derivative kernel's closest points are the narrow phase's."""
     rng = np.random.default_rng(3)
     x = rng.normal(size=60)
     dofs = np.array([rng.choice(60, size=12, replace=False) for _ in range(300)], dtype=np.int64)
     sv = rng.normal(size=(300, 3))
     p0, p1 = x[dofs[:, 0:3]], x[dofs[:, 3:6]]
     q0, q1 = x[dofs[:, 6:9]] + sv, x[dofs[:, 9:12]] + sv
-    for batch, gathered in ((closest_points_batch(p0, p1, q0, q1), closest_points_gathered(x, dofs, sv)),
-                            (distance_derivatives_batch(p0, p1, q0, q1), distance_derivatives_gathered(x, dofs, sv))):
-        for a, b in zip(batch, gathered, strict=True):
+    moved = as_dof_vector(p0, p1, q0, q1)
+    for kernel in (closest_points_gathered, distance_derivatives_gathered):
+        for a, b in zip(kernel(*moved), kernel(x, dofs, sv), strict=True):
             assert np.array_equal(a, b)
-    _, _, _, _, dist, grad, hess = distance_derivatives_batch(p0, p1, q0, q1)
+    for a, b in zip(closest_points_gathered(x, dofs, sv), distance_derivatives_gathered(x, dofs, sv)[:5], strict=True):
+        assert np.array_equal(a, b)
+    _, _, _, _, dist, grad, hess = distance_derivatives_gathered(x, dofs, sv)
     gap = dist - 0.9 * float(np.median(dist))  # about half the pairs overlap
     assert 50 < np.count_nonzero(gap < 0) < 250
     assert penalty_energy(gap, 3.7e9) == normal_local(gap, grad, hess, 3.7e9)[0]
