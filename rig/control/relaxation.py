@@ -127,6 +127,22 @@ def bounded(step: np.ndarray, max_step: float, previous: float | None, growth: f
     return step * (cap / length) if length > cap else step
 
 
+def within_limits(setpoint: np.ndarray, step: np.ndarray,
+                  limits: tuple[tuple[float, float], tuple[float, float]]) -> tuple[np.ndarray, list[str]]:
+    """The step's target ``setpoint + step`` [m] clipped into the soft travel limits ``((dx_min, dx_max),
+    (dy_min, dy_max))`` [m], and the axes that were clipped (``"dx"``, ``"dy"``).
+
+    A relaxation step is the controller's choice, not the operator's: one that would cross a limit goes to the
+    limit (the safety layer refuses anything beyond it, and a run that faulted there lost the relaxation: the
+    default mock's start is 1 mm below its y limit and one step in a dozen runs asked for 0.8 mm more).
+    """
+    target = np.asarray(setpoint, dtype=float) + np.asarray(step, dtype=float)
+    lo = np.array([limits[0][0], limits[1][0]])
+    hi = np.array([limits[0][1], limits[1][1]])
+    clipped = np.clip(target, lo, hi)
+    return clipped, [axis for axis, a, b in zip(("dx", "dy"), target, clipped, strict=True) if a != b]
+
+
 def progress_record(session: Session, r: StepReading) -> dict[str, Any]:
     """What a progress callback gets after each step: step, state, f and f_min (mN), dx, dy, lx, ly (mm),
     fx, fy (mN); lx, ly are NaN when the camera measured nothing."""
@@ -180,8 +196,23 @@ def relax(session: Session, plan: RelaxPlan, progress: Progress | None = None) -
                 break
             F = np.array([last.Fx, last.Fy])
             d = bounded(law.step(F), plan.max_step, previous_len, plan.growth)
+            setpoint = np.array([session.setpoint[0], session.setpoint[1]])
+            target, clipped = within_limits(setpoint, d, session.stage.limits)
+            if clipped:
+                where = ", ".join(f"{axis} = {target[0 if axis == 'dx' else 1] * 1e3:.3f} mm" for axis in clipped)
+                held = [0 if axis == "dx" else 1 for axis in clipped]
+                free_f = [f for i, f in enumerate((last.fx, last.fy)) if i not in held]
+                # at the limit already on the clipped axes, and the other axis at rest: nothing left to relax
+                if all(target[i] == setpoint[i] for i in held) and \
+                        math.hypot(*free_f) < session.settings.f_min:
+                    outcome = session.end(False, f"the fabric's rest lies beyond the soft travel limit at {where} "
+                                                 f"(f = {last.f * 1e3:.3f} mN): widen stage.{clipped[0][1]}."
+                                                 f"travel_mm in the profile if the rig allows it")
+                    break
+                session.note(f"step {session.step + 1} target clipped to the soft travel limit at {where}",
+                             "warning")
+            d = target - setpoint
             previous_len = float(np.hypot(*d))
-            target = np.array([session.setpoint[0], session.setpoint[1]]) + d
             session.step += 1
             status = session.move(float(target[0]), float(target[1]), f"step {session.step} target")
             session.settle()

@@ -177,3 +177,33 @@ def test_ctrl_c_aborts_cleanly_with_the_run_file_closed(tmp_path) -> None:
     assert json.loads(stdout)["converged"] is False
     s = catalog.summarise(next(out_dir.glob("*.h5")))
     assert s["exit_status"] == "aborted" and catalog.transitions(s["path"])[-1]["to"] == "aborted"
+
+
+def test_within_limits_clips_a_step_to_the_travel_limits() -> None:
+    from knitrig.rig.control.relaxation import within_limits
+
+    limits = ((0.120, 0.205), (0.050, 0.098))
+    target, clipped = within_limits(np.array([0.19322, 0.09485]), np.array([-0.001, 0.00396]), limits)
+    assert clipped == ["dy"] and target.tolist() == [0.19222, 0.098]
+    target, clipped = within_limits(np.array([0.19, 0.09]), np.array([0.001, -0.001]), limits)
+    assert clipped == [] and target.tolist() == [0.191, 0.089]
+    _, clipped = within_limits(np.array([0.205, 0.050]), np.array([0.002, -0.002]), limits)
+    assert clipped == ["dx", "dy"]
+
+
+@pytest.mark.slow
+def test_a_rest_beyond_the_travel_limit_ends_the_run_there_not_in_a_fault(tmp_path) -> None:
+    """The elastic fabric rests at dy = 150 mm (f_min is reached near 163 mm); with the y travel starting at 180 mm
+    the steps towards rest are clipped to the limit, the stage stops there and the run ends not converged, naming
+    the limit and the profile field (it used to fault on the first step past the limit, the run lost)."""
+    y_axis = "[stage.y]              # Y sets dy, the spacing along the wales\nsteps_per_mm = 80.0\ntravel_mm = "
+    profile = elastic_profile(tmp_path, **{y_axis + "[100.0, 300.0]": y_axis + "[180.0, 300.0]"})
+    r = run_cli("relax", "--profile", str(profile), "--start", "210,190", "--out", str(tmp_path / "runs"), "--json")
+    assert r.returncode == 1, r.stderr
+    result = json.loads(r.stdout)
+    assert result["converged"] is False and result["steps"] >= 1
+    assert result["dy_mm"] == pytest.approx(180.0, abs=0.05) and result["fy_mN"] > 8.0
+    assert "the fabric's rest lies beyond the soft travel limit at dy = 180.000 mm" in r.stderr
+    assert "stage.y.travel_mm" in r.stderr and "fault" not in r.stderr
+    s = catalog.summarise(result["run_file"])
+    assert s["exit_status"] not in ("fault", "converged")

@@ -126,15 +126,20 @@ def test_start_past_a_soft_limit_is_refused_before_anything_moves(rig, knitrig_s
     assert rig.world.spacing() == before and session.run is None and session.state == "idle"
 
 
-def test_a_step_past_a_soft_limit_faults_without_sending_it(knitrig_open_rig, fast_profile, knitrig_session) -> None:
-    # x travel ends at 200 mm where the fabric still pulls fx = 12 mN: the step to 190 mm must be refused
+def test_a_step_past_a_soft_limit_is_not_sent_and_the_run_ends_at_the_limit(knitrig_open_rig, fast_profile,
+                                                                               knitrig_session) -> None:
+    # x travel ends at 200 mm where the fabric still pulls fx = 12 mN: the step to 190 mm is never sent; the
+    # controller goes to the limit, and once the fabric pushes only against it the run ends there, not converged,
+    # naming the limit and the profile field (a step past the limit used to end the run in a fault)
     rig = knitrig_open_rig(fast_profile(**{"stage.x.travel_mm": [200.0, 300.0], "relaxation.start_mm": [240.0, 150.0]}))
     session = knitrig_session(rig, camera=False, **FAST)
     out = relax(session, RelaxPlan(start=(0.240, 0.150), gain=1.0, max_step=10e-3))
-    assert out.exit_status == "fault" and "step 5 target dx = 190.000 mm lies outside" in out.reason
-    assert rig.world.spacing()[0] == pytest.approx(0.200, abs=2e-5)  # the last accepted target, not beyond
-    assert out.steps == 5 and out.last.dx == pytest.approx(0.200, abs=2e-5)
-    assert catalog.summarise(out.run_file)["exit_status"] == "fault"
+    assert out.exit_status == "not_converged", out.reason
+    assert "the fabric's rest lies beyond the soft travel limit at dx = 200.000 mm" in out.reason
+    assert "stage.x.travel_mm" in out.reason
+    assert rig.world.spacing()[0] == pytest.approx(0.200, abs=2e-5)  # at the limit, never beyond
+    assert out.last.dx == pytest.approx(0.200, abs=2e-5) and out.last.fx * 1e3 > session.settings.f_min * 1e3
+    assert catalog.summarise(out.run_file)["exit_status"] == "not_converged"
 
 
 def _inject_at_step(session, step, action):
